@@ -1,0 +1,34 @@
+# The README's main job: DAgger on CarRacing on 2 CPU cores in about 15 minutes.
+# python -m dagger_lightning fit --config configs/quickstart.yaml
+seed_everything: 0
+model:
+  class_path: dagger_lightning.models.FeedForwardPolicy
+  init_args:
+    input_size: 48
+    lr: 0.001
+    steering_buckets: 11
+    gas: 0.5
+    brake: 0.4
+data:
+  batch_size: 64
+  val_every: 10
+dagger:
+  rounds: 4
+  epochs_per_round: 3
+  episodes_per_round: 10
+  validation_episodes: 10
+  beta: exponential
+  beta_decay: 0.5
+  num_envs: 2
+  seed: 0
+trainer:
+  default_root_dir: runs/quickstart
+  accelerator: cpu
+  devices: 1
+  log_every_n_steps: 20
+  logger:
+    class_path: lightning.pytorch.loggers.WandbLogger
+    init_args:
+      project: dagger_lightning
+      name: quickstart
+      offline: true

@@ -1,0 +1,3 @@
+from dagger_lightning.cli import main
+
+main()

@@ -1,0 +1,1 @@
+"""DAgger: beta schedules, mixed-policy rollouts and the training-loop callback."""

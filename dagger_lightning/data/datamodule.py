@@ -1,0 +1,135 @@
+"""``AggregatedDataModule``: serves the growing aggregate D to the Trainer.
+
+Loaders are rebuilt every ``epochs_per_round`` epochs (the DAgger callback sets
+``Trainer.reload_dataloaders_every_n_epochs``), so each round trains on all data
+collected so far. Frames stay uint8 until the batch reaches the model.
+The train/validation split is by episode, never by frame: every
+``val_every``-th episode, in the store's append order, is held out, so the split
+is stable as D grows.
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from torch.utils.data import DataLoader, Dataset
+
+from dagger_lightning.data.store import AggregateStore
+
+DATA_DIRNAME = "data"
+
+
+class AggregateDataset(Dataset):
+    """Rows of memory-mapped shards, addressed by global row numbers.
+
+    Args:
+        arrays: (frames, meta) per shard, as ``AggregateStore.open`` returns.
+        rows: global row numbers this dataset serves.
+        heads: how many label columns the model uses.
+    """
+
+    def __init__(self, arrays: list[tuple[np.ndarray, np.ndarray]], rows: np.ndarray, heads: int) -> None:
+        self.arrays = arrays
+        self.rows = rows
+        self.heads = heads
+        self.starts = np.cumsum([0] + [len(m) for _, m in arrays])
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
+        row = int(self.rows[index])
+        shard = int(np.searchsorted(self.starts, row, side="right")) - 1
+        frames, meta = self.arrays[shard]
+        local = row - int(self.starts[shard])
+        record = meta[local]
+        return {
+            "frames": torch.from_numpy(np.array(frames[local])),
+            "labels": torch.from_numpy(np.array(record["label"][: self.heads])),
+            "actions": torch.from_numpy(np.array(record["expert_action"])),
+        }
+
+
+class AggregatedDataModule(L.LightningDataModule):
+    """The DAgger aggregate as a LightningDataModule.
+
+    Args:
+        data_dir: the store's folder; default ``<trainer.default_root_dir>/data``.
+        batch_size: samples per batch.
+        num_workers: DataLoader worker processes (0 loads in the main process).
+        val_every: every ``val_every``-th episode is held out for validation (>= 2).
+    """
+
+    def __init__(
+        self,
+        data_dir: str | None = None,
+        batch_size: int = 64,
+        num_workers: int = 0,
+        val_every: int = 10,
+    ) -> None:
+        super().__init__()
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be at least 1, got {batch_size}.")
+        if num_workers < 0:
+            raise ValueError(f"num_workers must be at least 0, got {num_workers}.")
+        if val_every < 2:
+            raise ValueError(f"val_every must be at least 2, got {val_every}.")
+        self.data_dir = data_dir
+        self.batch_size = batch_size
+        self.num_workers = num_workers
+        self.val_every = val_every
+        self.store: AggregateStore | None = None
+
+    def setup(self, stage: str | None = None) -> None:
+        if self.store is not None:
+            return
+        root = Path(self.data_dir) if self.data_dir else Path(self.trainer.default_root_dir) / DATA_DIRNAME
+        module = getattr(self.trainer, "lightning_module", None)
+        action_set = asdict(module.action_set) if hasattr(module, "action_set") else None
+        self.store = AggregateStore(root, action_set=action_set)
+
+    def _split(
+        self,
+    ) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:
+        assert self.store is not None, "setup() first"
+        arrays = self.store.open()
+        episodes = np.concatenate([m["episode"] for _, m in arrays]) if arrays else np.zeros(0, np.int64)
+        # Episode ordinals in append order: a new id starts wherever the id changes.
+        change = np.ones(len(episodes), dtype=bool)
+        change[1:] = episodes[1:] != episodes[:-1]
+        ordinal = np.cumsum(change) - 1
+        held_out = ordinal % self.val_every == self.val_every - 1
+        rows = np.arange(len(episodes))
+        return arrays, rows[~held_out], rows[held_out]
+
+    def _heads(self) -> int:
+        module = self.trainer.lightning_module if self.trainer else None
+        return len(module.action_set.head_sizes) if module is not None else 2
+
+    def _loader(self, rows: np.ndarray, arrays, shuffle: bool) -> DataLoader:
+        return DataLoader(
+            AggregateDataset(arrays, rows, self._heads()),
+            batch_size=self.batch_size,
+            shuffle=shuffle,
+            num_workers=self.num_workers,
+            persistent_workers=False,
+            drop_last=False,
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        arrays, train, _ = self._split()
+        if len(train) == 0:
+            raise RuntimeError(f"The aggregate in {str(self.store.root)!r} holds no training data yet.")
+        return self._loader(train, arrays, shuffle=True)
+
+    def val_dataloader(self) -> DataLoader:
+        arrays, _, val = self._split()
+        return self._loader(val, arrays, shuffle=False)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"data_dir": str(self.store.root) if self.store else self.data_dir}

@@ -1,0 +1,304 @@
+"""The on-disk aggregate D: append-only shards of expert-labelled states.
+
+Layout of a store folder::
+
+    data/
+      manifest-rank00.json        the shards rank 0 has committed (one file per rank,
+                                  so DDP ranks never write the same file)
+      r000-k00-s0000.frames.npy   uint8 [N, 96, 96, 3], read memory-mapped
+      r000-k00-s0000.meta.npy     structured [N] (``META_DTYPE``), no Python objects
+
+A shard becomes part of D only when its manifest entry is committed, after both
+files are complete: each file is written to a temporary name, flushed to disk and
+renamed, then the manifest is rewritten the same way. A crash at any moment
+leaves either the old manifest or the new one; files no manifest names are
+ignored and swept. Every file's SHA-256 is in the manifest and is checked before
+the data is used.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+MANIFEST_VERSION = 1
+META_DTYPE = np.dtype(
+    [
+        ("expert_action", "<f4", (3,)),  # the expert's continuous [steer, gas, brake]
+        (
+            "label",
+            "<i8",
+            (2,),
+        ),  # class per head under the manifest's action set; -1 = no head
+        ("learner_acted", "u1"),  # 1 if the learner's action was executed at this state
+        ("round", "<i4"),
+        ("episode", "<i8"),  # the episode's env seed: unique within a run
+        ("step", "<i4"),
+        ("seed", "<i8"),
+        ("palette", "S8"),
+    ]
+)
+_MANIFEST = re.compile(r"manifest-rank(\d+)\.json$")
+
+
+class DataIntegrityError(RuntimeError):
+    """A data file is missing, truncated or altered."""
+
+
+@dataclass(frozen=True)
+class EpisodeRecord:
+    """One labelled episode, ready to append.
+
+    Attributes:
+        frames: (T, 96, 96, 3) uint8 observations the policy saw.
+        expert_actions: (T, 3) float32 the expert's action at each frame.
+        labels: (T, 2) int64 the expert's classes (-1 where the action set has no head).
+        learner_acted: (T,) bool, True where the learner's action was executed.
+        seed: the env seed of the episode (also its id).
+        palette: the palette it was driven on.
+        round: the DAgger round that collected it.
+        episode_return: the episode's return.
+        lap_finished: whether the lap was completed.
+    """
+
+    frames: np.ndarray
+    expert_actions: np.ndarray
+    labels: np.ndarray
+    learner_acted: np.ndarray
+    seed: int
+    palette: str
+    round: int
+    episode_return: float = 0.0
+    lap_finished: bool = False
+
+    def __post_init__(self) -> None:
+        t = len(self.frames)
+        if self.frames.dtype != np.uint8 or self.frames.ndim != 4 or self.frames.shape[-1] != 3:
+            raise ValueError(f"frames must be uint8 (T, H, W, 3), got {self.frames.dtype} {self.frames.shape}.")
+        for name, shape in (
+            ("expert_actions", (t, 3)),
+            ("labels", (t, 2)),
+            ("learner_acted", (t,)),
+        ):
+            if getattr(self, name).shape != shape:
+                raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}.")
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+
+def _sha256(path: Path) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return digest.hexdigest()
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: Path, write) -> None:
+    """Write a file through ``write(fileobj)`` so that it appears whole or not at all."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+class AggregateStore:
+    """Append-only, checksummed, memory-mapped store of labelled states.
+
+    Args:
+        root: the store's folder (created if missing).
+        action_set: a dict describing the action set the labels use; a store keeps
+            one, and appending under another is refused.
+    """
+
+    def __init__(self, root: str | Path, action_set: dict[str, Any] | None = None) -> None:
+        self.root = Path(root)
+        if self.root.exists() and not self.root.is_dir():
+            raise NotADirectoryError(f"Data folder {str(self.root)!r} is a file; pass a folder.")
+        self.root.mkdir(parents=True, exist_ok=True)
+        self.action_set = action_set
+        self._verified: set[str] = set()
+
+    # -- manifest ----------------------------------------------------------------
+    def _manifest_path(self, rank: int) -> Path:
+        return self.root / f"manifest-rank{rank:02d}.json"
+
+    def _read_manifest(self, path: Path) -> dict[str, Any]:
+        try:
+            manifest = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as error:
+            raise DataIntegrityError(
+                f"Manifest {str(path)!r} is unreadable ({error}); restore it or delete the data folder to start over."
+            ) from error
+        if manifest.get("version") != MANIFEST_VERSION or not isinstance(manifest.get("shards"), list):
+            raise DataIntegrityError(
+                f"Manifest {str(path)!r} is not a dagger_lightning manifest (version {MANIFEST_VERSION})."
+            )
+        return manifest
+
+    def _write_manifest(self, rank: int, shards: list[dict[str, Any]]) -> None:
+        body = {
+            "version": MANIFEST_VERSION,
+            "action_set": self.action_set,
+            "shards": shards,
+        }
+        data = json.dumps(body, indent=1).encode()
+        atomic_write_bytes(self._manifest_path(rank), lambda f: f.write(data))
+
+    def shards(self) -> list[dict[str, Any]]:
+        """Committed shards of every rank, in (round, rank, sequence) order."""
+        shards = []
+        for path in sorted(self.root.glob("manifest-rank*.json")):
+            if not _MANIFEST.search(path.name):
+                continue
+            manifest = self._read_manifest(path)
+            if self.action_set is not None and manifest.get("action_set") not in (
+                None,
+                self.action_set,
+            ):
+                raise ValueError(
+                    f"Data in {str(self.root)!r} was labelled with action set {manifest['action_set']}, "
+                    f"but this run uses {self.action_set}; use another --trainer.default_root_dir."
+                )
+            shards.extend(manifest["shards"])
+        return sorted(shards, key=lambda s: (s["round"], s["rank"], s["name"]))
+
+    def __len__(self) -> int:
+        return sum(s["rows"] for s in self.shards())
+
+    def num_episodes(self) -> int:
+        return sum(s["episodes"] for s in self.shards())
+
+    # -- writing -----------------------------------------------------------------
+    def append(self, episodes: list[EpisodeRecord], round_index: int, rank: int = 0) -> dict[str, Any] | None:
+        """Write ``episodes`` as one shard and commit it; returns the manifest entry."""
+        if not episodes:
+            return None
+        mine = [s for s in self.shards() if s["rank"] == rank]
+        name = f"r{round_index:03d}-k{rank:02d}-s{len(mine):04d}"
+        frames = np.concatenate([e.frames for e in episodes])
+        meta = np.zeros(len(frames), dtype=META_DTYPE)
+        offset = 0
+        for e in episodes:
+            rows = slice(offset, offset + len(e))
+            meta["expert_action"][rows] = e.expert_actions
+            meta["label"][rows] = e.labels
+            meta["learner_acted"][rows] = e.learner_acted
+            meta["round"][rows] = e.round
+            meta["episode"][rows] = e.seed
+            meta["step"][rows] = np.arange(len(e))
+            meta["seed"][rows] = e.seed
+            meta["palette"][rows] = e.palette.encode()
+            offset += len(e)
+        files = {}
+        for kind, array in (("frames", frames), ("meta", meta)):
+            path = self.root / f"{name}.{kind}.npy"
+            atomic_write_bytes(path, lambda f, a=array: np.save(f, a, allow_pickle=False))
+            files[kind] = {
+                "file": path.name,
+                "sha256": _sha256(path),
+                "bytes": path.stat().st_size,
+            }
+        entry = {
+            "name": name,
+            "round": round_index,
+            "rank": rank,
+            "rows": len(frames),
+            "episodes": len(episodes),
+            "files": files,
+        }
+        self._write_manifest(rank, [*mine, entry])
+        return entry
+
+    def keep_only(self, names: list[str]) -> None:
+        """Forget committed shards not in ``names`` (resume to a checkpoint's aggregate)."""
+        keep = set(names)
+        for path in sorted(self.root.glob("manifest-rank*.json")):
+            match = _MANIFEST.search(path.name)
+            if not match:
+                continue
+            shards = self._read_manifest(path)["shards"]
+            kept = [s for s in shards if s["name"] in keep]
+            if len(kept) != len(shards):
+                self._write_manifest(int(match.group(1)), kept)
+        self.sweep()
+
+    def sweep(self) -> None:
+        """Delete temporary files and shard files no manifest names."""
+        named = {f["file"] for s in self.shards() for f in s["files"].values()}
+        for path in self.root.iterdir():
+            if path.name.startswith(".") and path.name.endswith(".tmp"):
+                path.unlink(missing_ok=True)
+            elif path.suffix == ".npy" and path.name not in named:
+                path.unlink(missing_ok=True)
+
+    # -- reading -----------------------------------------------------------------
+    def verify(self, shards: list[dict[str, Any]] | None = None) -> None:
+        """Check every file's size and checksum; raise ``DataIntegrityError`` naming the first bad one."""
+        for shard in self.shards() if shards is None else shards:
+            for info in shard["files"].values():
+                if info["file"] in self._verified:
+                    continue
+                path = self.root / info["file"]
+                advice = "delete the data folder (or restore the file) and run again"
+                if not path.is_file():
+                    raise DataIntegrityError(f"Data file {str(path)!r} is missing; {advice}.")
+                if path.stat().st_size != info["bytes"]:
+                    raise DataIntegrityError(
+                        f"Data file {str(path)!r} is truncated or altered "
+                        f"({path.stat().st_size} bytes, expected {info['bytes']}); {advice}."
+                    )
+                if _sha256(path) != info["sha256"]:
+                    raise DataIntegrityError(f"Data file {str(path)!r} fails its checksum; {advice}.")
+                self._verified.add(info["file"])
+
+    def open(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """Verified (frames, meta) arrays per shard, memory-mapped read-only."""
+        shards = self.shards()
+        self.verify(shards)
+        arrays = []
+        for shard in shards:
+            frames = np.load(
+                self.root / shard["files"]["frames"]["file"],
+                mmap_mode="r",
+                allow_pickle=False,
+            )
+            meta = np.load(
+                self.root / shard["files"]["meta"]["file"],
+                mmap_mode="r",
+                allow_pickle=False,
+            )
+            arrays.append((frames, meta))
+        return arrays
+
+    def checksum(self) -> str:
+        """One digest of the whole aggregate's content (for determinism checks)."""
+        digest = hashlib.sha256()
+        for shard in self.shards():
+            for kind in ("frames", "meta"):
+                digest.update(shard["files"][kind]["sha256"].encode())
+        return digest.hexdigest()

@@ -1,0 +1,25 @@
+"""Environments: CarRacing-v3 with the paper's track palettes."""
+
+from dagger_lightning.envs.car_racing import (
+    ENV_ID,
+    MAX_EPISODE_STEPS,
+    PaletteCarRacing,
+    make_env,
+)
+from dagger_lightning.envs.palettes import (
+    PALETTE_NAMES,
+    PALETTES,
+    Palette,
+    check_palette,
+)
+
+__all__ = [
+    "ENV_ID",
+    "MAX_EPISODE_STEPS",
+    "PALETTES",
+    "PALETTE_NAMES",
+    "Palette",
+    "PaletteCarRacing",
+    "check_palette",
+    "make_env",
+]

@@ -1,0 +1,141 @@
+"""CarRacing-v3 with track palettes, and ``make_env``.
+
+``make_env(palette="normal")`` gives the same tracks, rewards and frames as
+``gym.make("CarRacing-v3")`` for the same seed and actions; the other palettes
+change colours only. Every palette keeps the seed's track: colours never draw
+from the env's own RNG (which builds the track).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium.envs.box2d.car_racing import STATE_H, STATE_W, CarRacing
+
+from dagger_lightning.envs.fast_render import FastRenderMixin
+from dagger_lightning.envs.palettes import (
+    PALETTES,
+    RANDOM,
+    check_palette,
+    draw_random_colours,
+)
+
+ENV_ID = "DaggerLightning/CarRacing-v0"
+# gymnasium registers CarRacing-v3 with max_episode_steps=1000.
+MAX_EPISODE_STEPS = 1000
+# Salt that separates the palette generator's stream from the track's; any
+# fixed value does, it only has to stay the same so a seed keeps its colours.
+_PALETTE_SEED_SALT = 0x9A1E77E
+RENDERERS = ("fast", "gymnasium")
+
+
+class PaletteCarRacing(FastRenderMixin, CarRacing):
+    """gymnasium's CarRacing with a palette, and optionally without observations.
+
+    Args:
+        palette: one of ``PALETTE_NAMES``; ``random`` redraws colours at every reset.
+        render_observations: when False, ``step`` returns a black frame instead of
+            rendering (rendering is ~98% of a step's cost). Physics, rewards and
+            termination are unchanged; use it for policies that do not look, such as
+            the privileged expert.
+        render_mode: gymnasium's ``render_mode`` (``None``, ``"rgb_array"``, ...).
+        renderer: ``fast`` (numpy-culled, the same pixels) or ``gymnasium`` (the original code).
+        lap_complete_percent: share of tiles that makes a lap (gymnasium's default).
+        verbose: gymnasium's verbose flag.
+    """
+
+    def __init__(
+        self,
+        palette: str = "normal",
+        render_observations: bool = True,
+        render_mode: str | None = None,
+        renderer: str = "fast",
+        lap_complete_percent: float = 0.95,
+        verbose: bool = False,
+    ) -> None:
+        if renderer not in RENDERERS:
+            raise ValueError(f"Unknown renderer {renderer!r}; valid renderers: {', '.join(RENDERERS)}.")
+        self.renderer = renderer
+        self.palette = check_palette(palette)
+        self.render_observations = render_observations
+        self._palette_rng = np.random.default_rng()
+        self._blank_frame = np.zeros((STATE_H, STATE_W, 3), dtype=np.uint8)
+        super().__init__(
+            render_mode=render_mode,
+            verbose=verbose,
+            lap_complete_percent=lap_complete_percent,
+            domain_randomize=False,
+            continuous=True,
+        )
+
+    def _init_colors(self) -> None:
+        if self.palette == RANDOM:
+            self.road_color, self.bg_color, self.grass_color = draw_random_colours(self._palette_rng)
+        else:
+            colours = PALETTES[self.palette]
+            self.road_color = np.array(colours.road)
+            self.bg_color = np.array(colours.background)
+            self.grass_color = np.array(colours.grass)
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is not None:
+            self._palette_rng = np.random.default_rng([seed, _PALETTE_SEED_SALT])
+        if self.palette == RANDOM:
+            self._init_colors()
+        return super().reset(seed=seed, options=options)
+
+    def _render(self, mode: str):
+        if mode == "state_pixels" and not self.render_observations:
+            return self._blank_frame.copy()
+        if self.renderer == "fast" and mode in ("state_pixels", "rgb_array"):
+            return self._fast_render(mode)
+        return super()._render(mode)
+
+    def _render_road(self, zoom, translation, angle):
+        if self.renderer == "fast":
+            return self._fast_render_road(zoom, translation, angle)
+        return super()._render_road(zoom, translation, angle)
+
+
+gym.register(id=ENV_ID, entry_point=PaletteCarRacing, max_episode_steps=MAX_EPISODE_STEPS)
+
+
+def make_env(
+    palette: str = "normal",
+    seed: int | None = None,
+    *,
+    max_episode_steps: int = MAX_EPISODE_STEPS,
+    render_observations: bool = True,
+    render_mode: str | None = None,
+    renderer: str = "fast",
+) -> gym.Env:
+    """Make CarRacing with continuous actions ``[steer, gas, brake]``.
+
+    Args:
+        palette: ``normal``, ``green``, ``purple``, ``blue`` or ``random``.
+        seed: if given, the env is reset once with it, so later ``reset()`` calls
+            continue a reproducible stream of tracks.
+        max_episode_steps: truncation length (gymnasium's CarRacing-v3 uses 1000).
+        render_observations: False skips rendering observations (see
+            ``PaletteCarRacing``).
+        render_mode: gymnasium's ``render_mode``, e.g. ``"rgb_array"`` for videos.
+        renderer: ``fast`` (default; bit-identical frames) or ``gymnasium``.
+    """
+    check_palette(palette)
+    if max_episode_steps < 1:
+        raise ValueError(f"max_episode_steps must be at least 1, got {max_episode_steps}.")
+    env = gym.make(
+        ENV_ID,
+        palette=palette,
+        render_observations=render_observations,
+        render_mode=render_mode,
+        renderer=renderer,
+        max_episode_steps=max_episode_steps,
+    )
+    if seed is not None:
+        env.reset(seed=seed)
+    return env

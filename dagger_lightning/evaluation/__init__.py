@@ -1,0 +1,1 @@
+"""Evaluation of policies across palettes; reports, videos and attention maps."""

@@ -1,0 +1,260 @@
+"""``python -m dagger_lightning evaluate``: measure a policy on fixed test seeds.
+
+Episode i uses env seed ``seed + i``. The same command evaluates the expert
+(``--policy expert``), the quantised expert (``--policy expert-quantised``: the
+expert's action mapped to a class and back, the ceiling of any classifier) and
+any checkpoint (``--ckpt_path PATH``). The JSON follows DESIGN.md's contract;
+``--palette all`` nests one such object per palette under ``"palettes"``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dagger_lightning.actions import MODES, ActionSet
+from dagger_lightning.dagger.rollout import make_vector_env, rollout, summarise
+from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, check_palette
+from dagger_lightning.seeds import check_test_seed
+from dagger_lightning.visuals import attention_figure, enlarge, write_video
+
+POLICIES = ("expert", "expert-quantised")
+
+
+@dataclass
+class QuantisedExpert:
+    """The expert seen through an action set: what a perfect classifier would drive.
+
+    The rollout passes the expert's labels; ``act`` is never asked for frames, so
+    rollouts run with beta = 1 and quantise in ``transform``.
+    """
+
+    action_set: ActionSet
+
+    def transform(self, actions: np.ndarray) -> np.ndarray:
+        quantised = self.action_set.quantise(actions)
+        if not self.action_set.predicts_pedals:
+            quantised[:, 1:] = actions[:, 1:]  # the cruise control keeps the expert's pedals
+        return quantised
+
+
+def evaluate(
+    *,
+    policy: str | None = "expert",
+    ckpt_path: str | None = None,
+    palette: str = "normal",
+    episodes: int = 20,
+    seed: int = 1000,
+    num_envs: int = 1,
+    max_episode_steps: int = MAX_EPISODE_STEPS,
+    action_set: ActionSet | None = None,
+    video_dir: str | None = None,
+    attention_dir: str | None = None,
+    progress: bool = True,
+) -> dict[str, Any]:
+    """Evaluate one policy on one palette; returns the contract's JSON object."""
+    check_palette(palette)
+    if episodes < 1:
+        raise ValueError(f"--episodes must be at least 1, got {episodes}.")
+    check_test_seed(seed, episodes)
+    learner = None
+    transform = None
+    if ckpt_path is not None:
+        from dagger_lightning.models import load_policy
+
+        learner = load_policy(ckpt_path)
+        name = str(ckpt_path)
+    elif policy == "expert":
+        name = "expert"
+    elif policy == "expert-quantised":
+        transform = QuantisedExpert(action_set or ActionSet()).transform
+        name = "expert-quantised"
+    else:
+        raise ValueError(f"Unknown policy {policy!r}; valid policies: {', '.join(POLICIES)} (or --ckpt_path PATH).")
+    wants_pixels = learner is not None or video_dir is not None
+    seeds = [seed + i for i in range(episodes)]
+    envs = make_vector_env(num_envs, palette, max_episode_steps, render_observations=wants_pixels)
+    start = time.perf_counter()
+    try:
+        results = rollout(
+            envs,
+            seeds,
+            policy=learner,
+            beta=0.0 if learner is not None else 1.0,
+            rng=np.random.default_rng(seed),
+            palette=palette,
+            video_episodes=episodes if (video_dir or attention_dir) else 0,
+            progress=f"evaluate {name} on {palette}" if progress else None,
+            expert_transform=transform,
+        )
+    finally:
+        envs.close()
+    elapsed = time.perf_counter() - start
+    stats = summarise(results)
+    if video_dir:
+        for r in results:
+            write_video(enlarge(r.video), Path(video_dir) / f"{palette}_seed{r.seed}.mp4")
+    if attention_dir:
+        if learner is None or not hasattr(learner, "attention_maps"):
+            raise ValueError(
+                "--attention needs the checkpoint of an attention policy (AttentionPolicy, RecurrentAttentionPolicy)."
+            )
+        import torch
+
+        for r in results:
+            picks = np.linspace(0, len(r.video) - 1, 6).astype(int)
+            maps = learner.attention_maps(torch.from_numpy(r.video[picks])).numpy()
+            attention_figure(
+                r.video[picks],
+                maps,
+                Path(attention_dir) / f"{palette}_seed{r.seed}.png",
+            )
+    return {
+        "policy": name,
+        "palette": palette,
+        "seed": seed,
+        "episodes": [r.as_json() for r in results],
+        "mean_return": stats["return_mean"],
+        "std_return": stats["return_std"],
+        "min_return": stats["return_min"],
+        "lap_rate": stats["lap_rate"],
+        "steps_per_second": stats["steps"] / max(elapsed, 1e-9),
+    }
+
+
+def summary_line(result: dict[str, Any]) -> str:
+    n = len(result["episodes"])
+    laps = sum(e["lap_finished"] for e in result["episodes"])
+    return (
+        f"{result['policy']} on {result['palette']}: mean {result['mean_return']:.1f} "
+        f"+- {result['std_return']:.1f}, min {result['min_return']:.1f}, laps {laps}/{n} "
+        f"(seeds {result['seed']}-{result['seed'] + n - 1})"
+    )
+
+
+def markdown_table(results: dict[str, dict[str, Any]]) -> str:
+    lines = ["| palette | mean | std | min | laps |", "|---|---|---|---|---|"]
+    for palette, r in results.items():
+        laps = sum(e["lap_finished"] for e in r["episodes"])
+        n = len(r["episodes"])
+        lines.append(
+            f"| {palette} | {r['mean_return']:.1f} | {r['std_return']:.1f} | {r['min_return']:.1f} | {laps}/{n} |"
+        )
+    return "\n".join(lines)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="python -m dagger_lightning evaluate",
+        description="Evaluate the expert or a checkpoint on CarRacing test seeds (episode i uses seed SEED+i).",
+    )
+    who = parser.add_mutually_exclusive_group()
+    who.add_argument(
+        "--policy",
+        default=None,
+        help=f"built-in policy: {', '.join(POLICIES)} (default: expert)",
+    )
+    who.add_argument(
+        "--ckpt_path",
+        default=None,
+        help="a checkpoint written by `fit` (best.ckpt, last.ckpt)",
+    )
+    parser.add_argument("--palette", default="normal", help=f"one of {', '.join(PALETTE_NAMES)}, or all")
+    parser.add_argument("--episodes", type=int, default=20, help="episodes per palette (default 20)")
+    parser.add_argument(
+        "--seed",
+        type=int,
+        default=1000,
+        help="seed of the first episode (default 1000)",
+    )
+    parser.add_argument(
+        "--num_envs",
+        type=int,
+        default=1,
+        help="parallel environment processes (default 1)",
+    )
+    parser.add_argument(
+        "--max_episode_steps",
+        type=int,
+        default=MAX_EPISODE_STEPS,
+        help="step cap per episode",
+    )
+    parser.add_argument(
+        "--action_mode",
+        default="factorised",
+        help=f"expert-quantised only: {', '.join(MODES)}",
+    )
+    parser.add_argument(
+        "--steering_buckets",
+        type=int,
+        default=11,
+        help="expert-quantised only: steering classes",
+    )
+    parser.add_argument("--output", default=None, help="write the JSON result to this file")
+    parser.add_argument("--video", default=None, metavar="DIR", help="write an mp4 per episode into DIR")
+    parser.add_argument(
+        "--attention",
+        default=None,
+        metavar="DIR",
+        help="attention checkpoints: overlays into DIR",
+    )
+    parser.add_argument("--no_progress", action="store_true", help="hide the progress bar")
+    return parser
+
+
+def _check_output(path: str) -> Path:
+    out = Path(path)
+    if out.is_dir():
+        raise ValueError(f"--output {path!r} is a folder; give a file name such as results.json.")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        raise ValueError(f"--output {path!r} cannot be written: folder {str(parent)!r} does not exist.")
+    return out
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        output = _check_output(args.output) if args.output else None
+        palettes = list(PALETTE_NAMES) if args.palette == "all" else [check_palette(args.palette)]
+        action_set = ActionSet(mode=args.action_mode, steering_buckets=args.steering_buckets)
+        if args.ckpt_path is None and args.policy is None:
+            args.policy = "expert"
+        if args.policy is not None and args.policy not in POLICIES:
+            raise ValueError(
+                f"Unknown policy {args.policy!r}; valid policies: {', '.join(POLICIES)} (or --ckpt_path PATH)."
+            )
+        results = {}
+        for palette in palettes:
+            results[palette] = evaluate(
+                policy=args.policy,
+                ckpt_path=args.ckpt_path,
+                palette=palette,
+                episodes=args.episodes,
+                seed=args.seed,
+                num_envs=args.num_envs,
+                max_episode_steps=args.max_episode_steps,
+                action_set=action_set,
+                video_dir=args.video,
+                attention_dir=args.attention,
+                progress=not args.no_progress,
+            )
+            print(summary_line(results[palette]), flush=True)
+    except (ValueError, FileNotFoundError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if len(palettes) > 1:
+        print(markdown_table(results))
+    body = results[palettes[0]] if len(palettes) == 1 else {"palettes": results}
+    if output is not None:
+        tmp = output.with_name(f".{output.name}.tmp")
+        tmp.write_text(json.dumps(body, indent=1))
+        tmp.replace(output)
+    return 0

@@ -1,0 +1,257 @@
+"""``PolicyModule``: what every driving policy shares.
+
+A policy maps env-native frames (uint8, ``[B, 96, 96, 3]``) to logits over the
+action set's heads. Normalisation and resizing happen inside ``forward`` so a
+checkpoint carries its own preprocessing; ``act`` is the rollout interface and
+returns CarRacing actions. Subclasses build ``self.trunk`` (frames -> features)
+and then call ``self._build_head()``.
+
+Train one from the command line::
+
+    python -m dagger_lightning fit --config configs/quickstart.yaml --model FeedForwardPolicy
+"""
+
+from __future__ import annotations
+
+import importlib
+from dataclasses import asdict
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+from torchmetrics.classification import MulticlassAccuracy
+
+from dagger_lightning.actions import FACTORISED, ActionSet
+
+FRAME_SIZE = 96  # CarRacing's observation is 96x96x3
+INITS = ("xavier", "kaiming")
+CLASS_WEIGHTINGS = ("none", "inverse-sqrt")
+# Momentum of the running class counts behind ``class_weighting="inverse-sqrt"``.
+_COUNT_MOMENTUM = 0.99
+STAGES = ("train", "val")
+
+
+class PolicyModule(L.LightningModule):
+    """Base of the policy architectures.
+
+    Args:
+        action_mode: ``factorised`` (steering x pedal heads) or ``steering-only``.
+        steering_buckets: number of steering classes (the paper used 20).
+        steer_limit: steering of the outermost bucket, in (0, 1].
+        gas: gas pedal of the ``gas`` class.
+        brake: brake pedal of the ``brake`` class.
+        input_size: side the frame is resized to inside the model; 48 trains 3x
+            faster than 96 with no loss in driving (DESIGN.md).
+        hidden: width of the fully connected layer before the heads.
+        lr: AdamW learning rate.
+        weight_decay: AdamW weight decay (the paper's L2 regularisation).
+        dropout: dropout before and after the hidden layer, in [0, 1).
+        init: weight initialisation, ``xavier`` (the paper's) or ``kaiming``.
+        class_weighting: ``none`` or ``inverse-sqrt`` (cross-entropy weights
+            proportional to 1/sqrt of each class's running frequency, so that rare
+            hard-steering classes count more).
+        jitter: strength of batch-wise colour and brightness jitter in training
+            (0 disables it); 0.2 shifts brightness by up to +-20%.
+    """
+
+    def __init__(
+        self,
+        action_mode: str = FACTORISED,
+        steering_buckets: int = 11,
+        steer_limit: float = 1.0,
+        gas: float = 0.5,
+        brake: float = 0.4,
+        input_size: int = 48,
+        hidden: int = 256,
+        lr: float = 1e-3,
+        weight_decay: float = 0.0,
+        dropout: float = 0.0,
+        init: str = "xavier",
+        class_weighting: str = "none",
+        jitter: float = 0.0,
+    ) -> None:
+        super().__init__()
+        if not 0.0 <= dropout < 1.0:
+            raise ValueError(f"dropout must be in [0, 1), got {dropout}.")
+        if init not in INITS:
+            raise ValueError(f"Unknown init {init!r}; valid: {', '.join(INITS)}.")
+        if class_weighting not in CLASS_WEIGHTINGS:
+            raise ValueError(f"Unknown class_weighting {class_weighting!r}; valid: {', '.join(CLASS_WEIGHTINGS)}.")
+        if not 16 <= input_size <= FRAME_SIZE:
+            raise ValueError(f"input_size must be in [16, {FRAME_SIZE}], got {input_size}.")
+        if lr <= 0 or weight_decay < 0 or jitter < 0 or hidden < 1:
+            raise ValueError(
+                f"lr must be > 0 and weight_decay, jitter >= 0, hidden >= 1; got lr={lr}, "
+                f"weight_decay={weight_decay}, jitter={jitter}, hidden={hidden}."
+            )
+        self.save_hyperparameters()
+        self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
+
+    # -- construction (called by subclasses) --------------------------------------
+    def _build_head(self) -> None:
+        """Add dropout + FC + one linear head per action head, metrics, and init."""
+        with torch.no_grad():
+            probe = torch.zeros(2, 3, self.hparams.input_size, self.hparams.input_size)
+            features = self.features(probe).shape[1]
+        self.head = nn.Sequential(
+            nn.Dropout(self.hparams.dropout),
+            nn.Linear(features, self.hparams.hidden),
+            nn.ReLU(inplace=True),
+            nn.Dropout(self.hparams.dropout),
+            nn.Linear(self.hparams.hidden, self.output_size),
+        )
+        # ModuleDict keys may not shadow Module attributes such as ``train``.
+        self.metrics = nn.ModuleDict(
+            {
+                f"{stage}_acc": nn.ModuleList(
+                    MulticlassAccuracy(num_classes=k, average="micro") for k in self.action_set.head_sizes
+                )
+                for stage in STAGES
+            }
+        )
+        for i, k in enumerate(self.action_set.head_sizes):
+            self.register_buffer(f"class_counts_{i}", torch.ones(k), persistent=True)
+        self._init_weights()
+
+    @property
+    def output_size(self) -> int:
+        return sum(self.action_set.head_sizes)
+
+    def _init_weights(self) -> None:
+        for m in self.modules():
+            if isinstance(m, (nn.Conv2d, nn.Linear)):
+                if self.hparams.init == "xavier":
+                    nn.init.xavier_uniform_(m.weight)
+                else:
+                    nn.init.kaiming_normal_(m.weight, nonlinearity="relu")
+                if m.bias is not None:
+                    nn.init.zeros_(m.bias)
+
+    # -- inference -----------------------------------------------------------------
+    def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 ``[B, H, W, 3]`` (env-native) or float ``[B, 3, H, W]`` in [0, 1] -> model input."""
+        if frames.dtype == torch.uint8:
+            frames = frames.permute(0, 3, 1, 2).float().div_(255.0)
+        size = self.hparams.input_size
+        if frames.shape[-1] != size:
+            frames = F.interpolate(frames, size=(size, size), mode="area")
+        return (frames - 0.5) / 0.25
+
+    def features(self, x: torch.Tensor) -> torch.Tensor:
+        """Preprocessed input -> flat feature vector; subclasses may override."""
+        return torch.flatten(self.trunk(x), 1)
+
+    def forward(self, frames: torch.Tensor) -> list[torch.Tensor]:
+        """Frames -> one logit tensor per head."""
+        out = self.head(self.features(self.preprocess(frames)))
+        return list(torch.split(out, list(self.action_set.head_sizes), dim=1))
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        """Env-native frames uint8 ``[B, 96, 96, 3]`` -> CarRacing actions float32 ``[B, 3]``.
+
+        In steering-only mode gas and brake are 0: the rollout's cruise control sets them.
+        """
+        was_training = self.training
+        self.eval()
+        frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
+        labels = torch.stack([logits.argmax(dim=1) for logits in self(frames)], dim=1)
+        self.train(was_training)
+        return self.action_set.decode(labels.cpu().numpy())
+
+    # -- training ------------------------------------------------------------------
+    def augment(self, frames: torch.Tensor) -> torch.Tensor:
+        """Batch-wise colour and brightness jitter on float frames in [0, 1]."""
+        strength = self.hparams.jitter
+        if strength <= 0:
+            return frames
+        b = frames.shape[0]
+        brightness = 1.0 + strength * (2 * torch.rand(b, 1, 1, 1, device=frames.device) - 1)
+        colour = 0.5 * strength * (2 * torch.rand(b, 3, 1, 1, device=frames.device) - 1)
+        return (frames * brightness + colour).clamp_(0.0, 1.0)
+
+    def model_step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
+        frames = batch["frames"].permute(0, 3, 1, 2).float().div_(255.0)
+        if stage == "train":
+            frames = self.augment(frames)
+        logits = self(frames)
+        labels = batch["labels"]
+        loss = torch.zeros((), device=frames.device)
+        for i, (name, head_logits) in enumerate(zip(self.action_set.head_names, logits)):
+            target = labels[:, i]
+            loss = loss + F.cross_entropy(head_logits, target, weight=self._class_weights(i, target, stage))
+            metric = self.metrics[f"{stage}_acc"][i]
+            metric(head_logits, target)
+            self.log(f"{stage}/acc_{name}", metric, on_step=False, on_epoch=True)
+        self.log(
+            f"{stage}/loss",
+            loss,
+            on_step=stage == "train",
+            on_epoch=True,
+            prog_bar=True,
+        )
+        return loss
+
+    def _class_weights(self, head: int, target: torch.Tensor, stage: str) -> torch.Tensor | None:
+        if self.hparams.class_weighting == "none":
+            return None
+        counts = getattr(self, f"class_counts_{head}")
+        if stage == "train":
+            batch_counts = torch.bincount(target, minlength=counts.numel()).float()
+            counts.mul_(_COUNT_MOMENTUM).add_(batch_counts * (1 - _COUNT_MOMENTUM))
+        weight = counts.clamp_min(1e-3).rsqrt()
+        return weight * (weight.numel() / weight.sum())
+
+    def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        return self.model_step(batch, "train")
+
+    def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
+        return self.model_step(batch, "val")
+
+    def configure_optimizers(self) -> torch.optim.Optimizer:
+        return torch.optim.AdamW(
+            self.parameters(),
+            lr=self.hparams.lr,
+            weight_decay=self.hparams.weight_decay,
+        )
+
+    # -- checkpoints -----------------------------------------------------------------
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        checkpoint["policy_class"] = f"{type(self).__module__}.{type(self).__qualname__}"
+        checkpoint["action_set"] = asdict(self.action_set)
+
+
+def load_policy(path: str | Path, map_location: str = "cpu") -> PolicyModule:
+    """Rebuild a policy from a checkpoint alone (weights-only load, no config needed).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: the file is not a dagger_lightning policy checkpoint.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"Checkpoint {str(path)!r} does not exist.")
+    try:
+        checkpoint = torch.load(path, map_location=map_location, weights_only=True)
+    except Exception as error:  # torch raises many types for a foreign or damaged file
+        raise ValueError(
+            f"Checkpoint {str(path)!r} cannot be read as a PyTorch checkpoint ({type(error).__name__}); "
+            "pass a .ckpt written by `dagger_lightning fit`."
+        ) from error
+    if not isinstance(checkpoint, dict) or "policy_class" not in checkpoint:
+        raise ValueError(
+            f"Checkpoint {str(path)!r} was not written by dagger_lightning (no policy class inside); "
+            "pass a .ckpt written by `dagger_lightning fit`."
+        )
+    module_name, _, class_name = checkpoint["policy_class"].rpartition(".")
+    if not module_name.startswith("dagger_lightning."):
+        raise ValueError(f"Checkpoint {str(path)!r} names a foreign class {checkpoint['policy_class']!r}.")
+    cls = getattr(importlib.import_module(module_name), class_name)
+    policy = cls(**checkpoint["hyper_parameters"])
+    policy.load_state_dict(checkpoint["state_dict"])
+    policy.eval()
+    return policy

@@ -1,0 +1,102 @@
+"""PilotNet (NVIDIA DAVE-2) baseline: regression to continuous actions.
+
+Convolutions 24/36/48 5x5 stride 2 and 64/64 3x3, fully connected 100-50-10,
+then the action: steer through tanh, gas and brake through a sigmoid. Trained
+with mean squared error on the expert's continuous action, as the paper's CARLA
+baseline was. At 96x96 input the maps go 96 -> 46 -> 21 -> 9 -> 7 -> 5.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from dagger_lightning.models.base import FRAME_SIZE, PolicyModule
+
+
+class PilotNetPolicy(PolicyModule):
+    """DAVE-2 regression policy.
+
+    Args:
+        **kwargs: the shared ``PolicyModule`` arguments; ``input_size`` defaults to 96
+            here (PilotNet's 5x5 stride-2 stack needs the resolution), and in
+            steering-only mode it regresses the steering alone.
+    """
+
+    def __init__(self, input_size: int = FRAME_SIZE, **kwargs) -> None:
+        super().__init__(input_size=input_size, **kwargs)
+        layers, width = [], 3
+        for out, kernel, stride in (
+            (24, 5, 2),
+            (36, 5, 2),
+            (48, 5, 2),
+            (64, 3, 1),
+            (64, 3, 1),
+        ):
+            layers += [
+                nn.Conv2d(width, out, kernel, stride),
+                nn.BatchNorm2d(out),
+                nn.ReLU(inplace=True),
+            ]
+            width = out
+        self.trunk = nn.Sequential(*layers)
+        self._build_head()
+        # DAVE-2's 100-50-10 stack replaces the shared single hidden layer.
+        features = self.head[1].in_features
+        self.head = nn.Sequential(
+            nn.Dropout(self.hparams.dropout),
+            nn.Linear(features, 100),
+            nn.ReLU(inplace=True),
+            nn.Linear(100, 50),
+            nn.ReLU(inplace=True),
+            nn.Linear(50, 10),
+            nn.ReLU(inplace=True),
+            nn.Linear(10, self.output_size),
+        )
+        self._init_weights()
+
+    @property
+    def output_size(self) -> int:
+        return 3 if self.action_set.predicts_pedals else 1
+
+    def forward(self, frames: torch.Tensor) -> torch.Tensor:
+        """Frames -> actions ``[B, 3]`` (or ``[B, 1]`` steering-only) inside the action box."""
+        raw = self.head(self.features(self.preprocess(frames)))
+        steer = torch.tanh(raw[:, :1])
+        if raw.shape[1] == 1:
+            return steer
+        return torch.cat([steer, torch.sigmoid(raw[:, 1:])], dim=1)
+
+    @torch.no_grad()
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        was_training = self.training
+        self.eval()
+        out = self(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)).cpu().numpy()
+        self.train(was_training)
+        actions = np.zeros((len(out), 3), dtype=np.float32)
+        actions[:, : out.shape[1]] = out
+        return actions
+
+    def model_step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
+        frames = batch["frames"].permute(0, 3, 1, 2).float().div_(255.0)
+        if stage == "train":
+            frames = self.augment(frames)
+        pred = self(frames)
+        target = batch["actions"][:, : pred.shape[1]]
+        loss = F.mse_loss(pred, target)
+        self.log(
+            f"{stage}/loss",
+            loss,
+            on_step=stage == "train",
+            on_epoch=True,
+            prog_bar=True,
+        )
+        self.log(
+            f"{stage}/mae_steer",
+            (pred[:, 0] - target[:, 0]).abs().mean(),
+            on_step=False,
+            on_epoch=True,
+        )
+        return loss

@@ -1,0 +1,45 @@
+"""The fast renderer draws gymnasium's pixels exactly, over whole episodes, on every palette."""
+
+import numpy as np
+import pytest
+
+from dagger_lightning.envs import PALETTE_NAMES, make_env
+from dagger_lightning.experts import PIDExpert
+
+
+@pytest.mark.parametrize("palette", PALETTE_NAMES)
+def test_whole_episode_is_bit_identical(palette):
+    seed = 40 + PALETTE_NAMES.index(palette)
+    reference, fast = make_env(palette, renderer="gymnasium"), make_env(palette, renderer="fast")
+    obs_ref, _ = reference.reset(seed=seed)
+    obs_fast, _ = fast.reset(seed=seed)
+    np.testing.assert_array_equal(obs_fast, obs_ref)
+    expert, rng = PIDExpert(), np.random.default_rng(seed)
+    for step in range(1000):
+        action = expert(reference)
+        if step % 250 > 180:  # leave the road now and then: grass, borders, recoloured tiles
+            action = action + rng.normal(0, 0.6, 3)
+        action = np.clip(action, [-1, 0, 0], [1, 1, 1]).astype(np.float32)
+        obs_ref, r_ref, term_ref, trunc_ref, _ = reference.step(action)
+        obs_fast, r_fast, term_fast, trunc_fast, _ = fast.step(action)
+        assert np.array_equal(obs_fast, obs_ref), f"frame {step} differs"
+        assert (r_fast, term_fast, trunc_fast) == (r_ref, term_ref, trunc_ref)
+        if term_ref or trunc_ref:
+            break
+
+
+def test_rgb_array_video_frames_are_identical():
+    reference = make_env("normal", renderer="gymnasium", render_mode="rgb_array")
+    fast = make_env("normal", renderer="fast", render_mode="rgb_array")
+    reference.reset(seed=3)
+    fast.reset(seed=3)
+    for _ in range(60):
+        action = np.array([0.3, 0.5, 0.0], dtype=np.float32)
+        reference.step(action)
+        fast.step(action)
+    np.testing.assert_array_equal(fast.render(), reference.render())
+
+
+def test_unknown_renderer():
+    with pytest.raises(ValueError, match="valid renderers: fast, gymnasium"):
+        make_env("normal", renderer="opengl")

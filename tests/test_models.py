@@ -1,0 +1,125 @@
+import numpy as np
+import pytest
+import torch
+
+from dagger_lightning.models import ARCHITECTURES, AttentionPolicy, RecurrentAttentionPolicy, load_policy
+
+torch.set_num_threads(2)
+NAMES = list(ARCHITECTURES)
+STEPS = 400  # the bound on optimisation steps for memorising 256 frames
+
+
+def _frames(n, seed=0):
+    return torch.from_numpy(np.random.default_rng(seed).integers(0, 255, (n, 96, 96, 3), dtype=np.uint8))
+
+
+@pytest.mark.parametrize("name", NAMES)
+@pytest.mark.parametrize("mode", ["factorised", "steering-only"])
+def test_shapes_and_act_inside_the_action_box(name, mode):
+    policy = ARCHITECTURES[name](action_mode=mode)
+    out = policy(_frames(4))
+    if name == "pilotnet":
+        assert out.shape == (4, 3 if mode == "factorised" else 1)
+    else:
+        assert [o.shape for o in out] == [(4, k) for k in policy.action_set.head_sizes]
+    actions = policy.act(_frames(4).numpy())
+    assert actions.shape == (4, 3) and actions.dtype == np.float32
+    assert np.all(actions[:, 0] >= -1) and np.all(actions[:, 0] <= 1)
+    assert np.all(actions[:, 1:] >= 0) and np.all(actions[:, 1:] <= 1)
+
+
+def _batch(policy, n=256, seed=0):
+    rng = np.random.default_rng(seed)
+    labels = np.stack([rng.integers(0, k, n) for k in policy.action_set.head_sizes], axis=1)
+    actions = policy.action_set.decode(labels)
+    return {
+        "frames": _frames(n, seed),
+        "labels": torch.from_numpy(labels),
+        "actions": torch.from_numpy(actions),
+    }
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_one_step_changes_every_parameter(name):
+    policy = ARCHITECTURES[name]()
+    before = {k: v.detach().clone() for k, v in policy.named_parameters()}
+    optimiser = policy.configure_optimizers()
+    policy.train()
+    loss = policy.model_step(_batch(policy, 16), "train")
+    loss.backward()
+    optimiser.step()
+    unchanged = [k for k, v in policy.named_parameters() if torch.equal(v, before[k])]
+    assert unchanged == []
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_fits_256_fixed_frames(name):
+    torch.manual_seed(0)
+    policy = ARCHITECTURES[name](lr=2e-3)
+    batch = _batch(policy)
+    optimiser = policy.configure_optimizers()
+    policy.train()
+    for step in range(STEPS):
+        idx = torch.randperm(256)[:64]
+        optimiser.zero_grad()
+        policy.model_step({k: v[idx] for k, v in batch.items()}, "train").backward()
+        optimiser.step()
+        if step % 25 == 24:
+            policy.eval()
+            with torch.no_grad():
+                if name == "pilotnet":  # regression: 95% of frames within 0.1 on every output
+                    fit = ((policy(batch["frames"]) - batch["actions"]).abs().amax(1) < 0.1).float().mean() >= 0.95
+                else:
+                    preds = torch.stack([o.argmax(1) for o in policy(batch["frames"])], 1)
+                    fit = (preds == batch["labels"]).float().mean() >= 0.95
+            policy.train()
+            if fit:
+                return
+    pytest.fail(f"{name} did not fit 256 frames in {STEPS} steps")
+
+
+@pytest.mark.parametrize("cls", [AttentionPolicy, RecurrentAttentionPolicy])
+def test_attention_maps_are_probabilities_on_the_input_grid(cls):
+    maps = cls().attention_maps(_frames(3))
+    assert maps.shape == (3, 2, 96, 96)
+    assert maps.min() >= 0 and maps.max() <= 1
+
+
+@pytest.mark.parametrize("name", NAMES)
+def test_checkpoint_reloads_identical_logits(name, tmp_path):
+    import lightning as L
+
+    policy = ARCHITECTURES[name](steering_buckets=9)
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, max_epochs=0)
+    trainer.strategy.connect(policy)
+    path = tmp_path / "policy.ckpt"
+    trainer.save_checkpoint(path)
+    reloaded = load_policy(path)
+    policy.eval()
+    frames = _frames(2)
+    with torch.no_grad():
+        a, b = policy(frames), reloaded(frames)
+    for x, y in zip(a if isinstance(a, list) else [a], b if isinstance(b, list) else [b]):
+        torch.testing.assert_close(x, y, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(
+    "name, kwargs, message",
+    [
+        ("feedforward", {"dropout": 1.5}, r"dropout must be in \[0, 1\), got 1.5"),
+        ("recurrent", {"recurrent_steps": 0}, "recurrent_steps must be at least 1, got 0"),
+        ("attention", {"init": "orthogonal"}, "Unknown init 'orthogonal'; valid: xavier, kaiming"),
+    ],
+)
+def test_bad_arguments(name, kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        ARCHITECTURES[name](**kwargs)
+
+
+def test_foreign_checkpoint_is_refused(tmp_path):
+    path = tmp_path / "foreign.ckpt"
+    torch.save({"state_dict": {}}, path)
+    with pytest.raises(ValueError, match="not written by dagger_lightning"):
+        load_policy(path)
+    with pytest.raises(FileNotFoundError, match="does not exist"):
+        load_policy(tmp_path / "missing.ckpt")

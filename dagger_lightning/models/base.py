@@ -251,7 +251,9 @@ def load_policy(path: str | Path, map_location: str = "cpu") -> PolicyModule:
     if not module_name.startswith("dagger_lightning."):
         raise ValueError(f"Checkpoint {str(path)!r} names a foreign class {checkpoint['policy_class']!r}.")
     cls = getattr(importlib.import_module(module_name), class_name)
-    policy = cls(**checkpoint["hyper_parameters"])
+    # LightningCLI records the class as ``_class_path``; the rest are constructor arguments.
+    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
+    policy = cls(**hparams)
     policy.load_state_dict(checkpoint["state_dict"])
     policy.eval()
     return policy

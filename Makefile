@@ -39,6 +39,7 @@ format: install
 	$(VENV)/bin/ruff check --fix .
 
 bench: install
+	$(PY) bench/envs.py
 	$(PY) bench/models.py
 
 clean:

@@ -56,6 +56,18 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(evaluate_main(argv[1:]))
     if not argv or argv[0] in ("-h", "--help"):
         print("Extra subcommands: " + "; ".join(f"{k}: {v}" for k, v in EXTRA_COMMANDS.items()))
+    try:
+        _run_lightning_cli(argv, from_command_line)
+    except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RuntimeError, FloatingPointError) as error:
+        # Errors a user causes (a bad value, a missing file, damaged data) end in one
+        # sentence; DAGGER_DEBUG=1 shows the traceback.
+        if os.environ.get("DAGGER_DEBUG"):
+            raise
+        print(f"error: {error}", file=sys.stderr)
+        sys.exit(2)
+
+
+def _run_lightning_cli(argv: list[str], from_command_line: bool) -> None:
     DaggerCLI(
         PolicyModule,
         AggregatedDataModule,

@@ -123,3 +123,12 @@ def test_foreign_checkpoint_is_refused(tmp_path):
         load_policy(path)
     with pytest.raises(FileNotFoundError, match="does not exist"):
         load_policy(tmp_path / "missing.ckpt")
+
+
+def test_attention_overlay_figure(tmp_path):
+    from dagger_lightning.visuals import attention_figure
+
+    frames = _frames(2)
+    maps = AttentionPolicy().attention_maps(frames).numpy()
+    path = attention_figure(frames.numpy(), maps, tmp_path / "attention.png")
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -14,7 +14,7 @@ def test_schedules():
     "kwargs, message",
     [
         ({"name": "cosine"}, "valid: constant, linear, exponential, first-round-only"),
-        ({"value": 1.5, "name": "constant"}, r"beta must be in \[0, 1\]"),
+        ({"value": 1.5, "name": "constant"}, r"beta_value must be in \[0, 1\]"),
         ({"rounds": 0}, "rounds must be at least 1"),
     ],
 )

@@ -33,11 +33,11 @@ class BetaSchedule:
         if self.name not in SCHEDULES:
             raise ValueError(f"Unknown beta schedule {self.name!r}; valid: {', '.join(SCHEDULES)}.")
         if self.rounds < 1:
-            raise ValueError(f"rounds must be at least 1, got {self.rounds}.")
+            raise ValueError(f"dagger.rounds must be at least 1, got {self.rounds}.")
         if not 0.0 <= self.value <= 1.0:
-            raise ValueError(f"beta must be in [0, 1], got {self.value}.")
+            raise ValueError(f"dagger.beta_value must be in [0, 1], got {self.value}.")
         if not 0.0 <= self.decay <= 1.0:
-            raise ValueError(f"beta_decay must be in [0, 1], got {self.decay}.")
+            raise ValueError(f"dagger.beta_decay must be in [0, 1], got {self.decay}.")
 
     def __call__(self, round_index: int) -> float:
         if self.name == "constant":

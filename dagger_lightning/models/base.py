@@ -207,7 +207,13 @@ class PolicyModule(L.LightningModule):
         return weight * (weight.numel() / weight.sum())
 
     def training_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
-        return self.model_step(batch, "train")
+        loss = self.model_step(batch, "train")
+        if not torch.isfinite(loss):
+            raise FloatingPointError(
+                f"Training loss became {loss.item()} at epoch {self.current_epoch}, batch {batch_idx}; "
+                "training stopped and the last checkpoint is kept (try a lower --model.lr)."
+            )
+        return loss
 
     def validation_step(self, batch: dict[str, torch.Tensor], batch_idx: int) -> torch.Tensor:
         return self.model_step(batch, "val")

@@ -1,0 +1,75 @@
+"""Env steps per second: gymnasium's renderer vs ours, side by side in one run, one core.
+
+python bench/envs.py [--steps 1500]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+from dagger_lightning.envs import make_env  # noqa: E402
+from dagger_lightning.experts import PIDExpert  # noqa: E402
+
+
+def steps_per_second(renderer: str, steps: int, seed: int = 0, render: bool = True) -> float:
+    env = make_env("normal", renderer=renderer, render_observations=render)
+    expert = PIDExpert()
+    env.reset(seed=seed)
+    actions = []
+    for _ in range(steps):  # the same actions for every renderer
+        actions.append(expert(env))
+        _, _, terminated, truncated, _ = env.step(actions[-1])
+        if terminated or truncated:
+            env.reset(seed=seed + len(actions))
+    env.reset(seed=seed)
+    start = time.perf_counter()
+    count = 0
+    for action in actions:
+        _, _, terminated, truncated, _ = env.step(action)
+        count += 1
+        if terminated or truncated:
+            env.reset(seed=seed + count)
+    return count / (time.perf_counter() - start)
+
+
+def expert_us_per_action(steps: int = 2000) -> float:
+    env = make_env("normal", render_observations=False)
+    expert = PIDExpert()
+    env.reset(seed=1)
+    total = 0.0
+    for _ in range(steps):
+        t = time.perf_counter()
+        action = expert(env)
+        total += time.perf_counter() - t
+        env.step(action)
+    return total / steps * 1e6
+
+
+def main() -> list[tuple[str, str]]:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=1500)
+    args = parser.parse_args()
+    gym_sps = np.median([steps_per_second("gymnasium", args.steps, seed=s) for s in range(2)])
+    fast_sps = np.median([steps_per_second("fast", args.steps, seed=s) for s in range(2)])
+    physics = steps_per_second("fast", args.steps, render=False)
+    rows = [
+        ("env steps/s, gymnasium renderer", f"{gym_sps:.0f}"),
+        ("env steps/s, fast renderer", f"{fast_sps:.0f}"),
+        ("ratio fast / gymnasium", f"{fast_sps / gym_sps:.2f}x"),
+        ("env steps/s, no observation rendering", f"{physics:.0f}"),
+        ("expert us per action", f"{expert_us_per_action():.0f}"),
+    ]
+    width = max(len(k) for k, _ in rows)
+    for key, value in rows:
+        print(f"{key:<{width}}  {value}")
+    return rows
+
+
+if __name__ == "__main__":
+    main()

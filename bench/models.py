@@ -1,0 +1,95 @@
+"""Per architecture, in one run: parameters, training samples/s (batch 64), and
+inference ms per frame at batch 1 and 32, plus each one's cost relative to the
+feed-forward CNN. Run by ``make bench``.
+
+    python bench/models.py [--threads 2] [--repeats 20]
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import numpy as np
+import torch
+
+from dagger_lightning.models import ARCHITECTURES
+
+
+def _batch(policy, n: int) -> dict[str, torch.Tensor]:
+    rng = np.random.default_rng(0)
+    heads = policy.action_set.head_sizes
+    labels = np.stack([rng.integers(0, k, n) for k in heads], axis=1)
+    return {
+        "frames": torch.from_numpy(rng.integers(0, 255, (n, 96, 96, 3), dtype=np.uint8)),
+        "labels": torch.from_numpy(labels),
+        "actions": torch.from_numpy(policy.action_set.decode(labels)),
+    }
+
+
+def _timed(fn, repeats: int) -> float:
+    for _ in range(3):
+        fn()
+    start = time.perf_counter()
+    for _ in range(repeats):
+        fn()
+    return (time.perf_counter() - start) / repeats
+
+
+def measure(name: str, repeats: int) -> dict[str, float]:
+    torch.manual_seed(0)
+    policy = ARCHITECTURES[name]()
+    optimiser = policy.configure_optimizers()
+    batch64 = _batch(policy, 64)
+
+    def train_step() -> None:
+        policy.train()
+        optimiser.zero_grad()
+        policy.model_step(batch64, "train").backward()
+        optimiser.step()
+
+    frames1 = batch64["frames"][:1].numpy()
+    frames32 = batch64["frames"][:32].numpy()
+    return {
+        "params": sum(p.numel() for p in policy.parameters()),
+        "train_sps": 64 / _timed(train_step, repeats),
+        "act1_ms": _timed(lambda: policy.act(frames1), repeats * 5) * 1e3,
+        "act32_ms": _timed(lambda: policy.act(frames32), repeats) * 1e3 / 32,
+        "act32_batch_ms": _timed(lambda: policy.act(frames32), repeats) * 1e3,
+        "train32_ms": _timed(lambda: train_step_n(policy, optimiser, 32), repeats) * 1e3,
+    }
+
+
+def train_step_n(policy, optimiser, n: int) -> None:
+    batch = _batch(policy, n)
+    policy.train()
+    optimiser.zero_grad()
+    policy.model_step(batch, "train").backward()
+    optimiser.step()
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--repeats", type=int, default=20)
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    results = {name: measure(name, args.repeats) for name in ARCHITECTURES}
+    base = results["feedforward"]
+    print(f"torch {torch.__version__}, {args.threads} threads, input 48x48 (PilotNet 96x96)")
+    header = (
+        f"{'architecture':<20} {'params':>9} {'train samples/s':>16} {'act ms/frame b1':>16} "
+        f"{'act ms/frame b32':>17} {'act b32 vs FF':>14} {'train b32 vs FF':>16}"
+    )
+    print(header)
+    print("-" * len(header))
+    for name, r in results.items():
+        print(
+            f"{name:<20} {r['params']:>9,} {r['train_sps']:>16.0f} {r['act1_ms']:>16.2f} "
+            f"{r['act32_ms']:>17.3f} {r['act32_batch_ms'] / base['act32_batch_ms']:>13.2f}x "
+            f"{r['train32_ms'] / base['train32_ms']:>15.2f}x"
+        )
+
+
+if __name__ == "__main__":
+    main()

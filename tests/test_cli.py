@@ -1,0 +1,39 @@
+"""Bad input to `fit` ends with one clear sentence and a non-zero exit, and writes nothing."""
+
+import subprocess
+import sys
+
+import pytest
+
+
+def fit(tmp_path, *flags):
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/quickstart.yaml",
+           "--trainer.default_root_dir", str(tmp_path / "run"), *flags]  # fmt: skip
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--dagger.rounds", "0"], "dagger.rounds must be at least 1, got 0"),
+        (["--dagger.beta", "constant", "--dagger.beta_value", "1.5"], "dagger.beta_value must be in [0, 1], got 1.5"),
+        (["--dagger.episodes_per_round", "-3"], "dagger.episodes_per_round must be at least 1, got -3"),
+        (["--dagger.palette", "pink"], "valid palettes are: normal, green, purple, blue, random"),
+        (["--model.dropout", "1.5"], "dropout must be in [0, 1), got 1.5"),
+        (["--dagger.no_such_key", "1"], "no_such_key"),
+        (["--model", "TransformerPolicy"], "TransformerPolicy"),
+    ],
+)
+def test_bad_fit_input(tmp_path, flags, message):
+    done = fit(tmp_path, *flags)
+    assert done.returncode != 0
+    assert message in done.stderr, done.stderr[-1500:]
+    assert "Traceback" not in done.stderr
+    assert not (tmp_path / "run" / "data").exists()
+
+
+def test_help_lists_the_dagger_section():
+    done = subprocess.run([sys.executable, "-m", "dagger_lightning", "fit", "--help"],
+                          capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0
+    assert "--dagger.rounds" in done.stdout and "--dagger.beta" in done.stdout

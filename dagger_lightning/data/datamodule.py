@@ -10,6 +10,7 @@ is stable as D grows.
 
 from __future__ import annotations
 
+import os
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -25,7 +26,12 @@ DATA_DIRNAME = "data"
 
 
 class AggregateDataset(Dataset):
-    """Rows of memory-mapped shards, addressed by global row numbers.
+    """Rows of the store's shards, addressed by global row numbers.
+
+    Frames are read row by row with positioned reads (``os.pread``) at the offsets
+    of the memory-mapped arrays rather than through the mapping itself: the pages
+    stay in the OS cache, not in this process, so its memory stays flat however
+    large the aggregate grows (a mapping counts every page it has touched).
 
     Args:
         arrays: (frames, meta) per shard, as ``AggregateStore.open`` returns.
@@ -38,6 +44,26 @@ class AggregateDataset(Dataset):
         self.rows = rows
         self.heads = heads
         self.starts = np.cumsum([0] + [len(m) for _, m in arrays])
+        self._files = [(frames.filename, frames.offset, frames.shape[1:]) for frames, _ in arrays]
+        self._fds: dict[int, int] = {}
+
+    def _frame(self, shard: int, local: int) -> np.ndarray:
+        path, offset, shape = self._files[shard]
+        fd = self._fds.get(shard)
+        if fd is None:  # opened lazily, so that each DataLoader worker has its own
+            fd = self._fds[shard] = os.open(path, os.O_RDONLY)
+        size = int(np.prod(shape))
+        data = os.pread(fd, size, offset + local * size)
+        return np.frombuffer(data, dtype=np.uint8).reshape(shape)
+
+    def __getstate__(self) -> dict:
+        state = self.__dict__.copy()
+        state["_fds"] = {}
+        return state
+
+    def __del__(self) -> None:
+        for fd in getattr(self, "_fds", {}).values():
+            os.close(fd)
 
     def __len__(self) -> int:
         return len(self.rows)
@@ -45,11 +71,11 @@ class AggregateDataset(Dataset):
     def __getitem__(self, index: int) -> dict[str, torch.Tensor]:
         row = int(self.rows[index])
         shard = int(np.searchsorted(self.starts, row, side="right")) - 1
-        frames, meta = self.arrays[shard]
+        meta = self.arrays[shard][1]
         local = row - int(self.starts[shard])
         record = meta[local]
         return {
-            "frames": torch.from_numpy(np.array(frames[local])),
+            "frames": torch.from_numpy(self._frame(shard, local).copy()),
             "labels": torch.from_numpy(np.array(record["label"][: self.heads])),
             "actions": torch.from_numpy(np.array(record["expert_action"])),
         }

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import time
+import warnings
 
 import numpy as np
 import torch
@@ -74,6 +75,7 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
+    warnings.filterwarnings("ignore", message=".*self.trainer.*")  # model_step's self.log outside a Trainer
     results = {name: measure(name, args.repeats) for name in ARCHITECTURES}
     base = results["feedforward"]
     print(f"torch {torch.__version__}, {args.threads} threads, input 48x48 (PilotNet 96x96)")

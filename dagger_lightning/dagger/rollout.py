@@ -24,7 +24,7 @@ from tqdm.auto import tqdm
 from dagger_lightning.actions import ActionSet
 from dagger_lightning.data.store import EpisodeRecord
 from dagger_lightning.envs import make_env
-from dagger_lightning.experts import PIDExpert
+from dagger_lightning.experts import ExpertConfig, PIDExpert
 
 
 class Policy(Protocol):
@@ -80,18 +80,18 @@ def env_factory(
     max_episode_steps: int,
     render_observations: bool = True,
     render_mode: str | None = None,
+    expert: ExpertConfig | None = None,
 ) -> Callable[[], gym.Env]:
     """A picklable thunk that makes one labelled env (for vector-env workers)."""
 
     def thunk() -> gym.Env:
-        return ExpertLabels(
-            make_env(
-                palette,
-                max_episode_steps=max_episode_steps,
-                render_observations=render_observations,
-                render_mode=render_mode,
-            )
+        env = make_env(
+            palette,
+            max_episode_steps=max_episode_steps,
+            render_observations=render_observations,
+            render_mode=render_mode,
         )
+        return ExpertLabels(env, PIDExpert(expert))
 
     return thunk
 
@@ -102,11 +102,12 @@ def make_vector_env(
     max_episode_steps: int,
     render_observations: bool = True,
     render_mode: str | None = None,
+    expert: ExpertConfig | None = None,
 ) -> gym.vector.VectorEnv:
     """``num_envs`` labelled envs; worker processes when more than one."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}.")
-    fns = [env_factory(palette, max_episode_steps, render_observations, render_mode)] * num_envs
+    fns = [env_factory(palette, max_episode_steps, render_observations, render_mode, expert)] * num_envs
     if num_envs == 1:
         return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
     return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED, context="spawn")

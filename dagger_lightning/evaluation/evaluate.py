@@ -1,7 +1,7 @@
 """``python -m dagger_lightning evaluate``: measure a policy on fixed test seeds.
 
 Episode i uses env seed ``seed + i``. The same command evaluates the expert
-(``--policy expert``), the quantised expert (``--policy expert-quantised``: the
+(``--policy expert``; ``expert-pid`` is the plain PID variant), the quantised expert (``--policy expert-quantised``: the
 expert's action mapped to a class and back, the ceiling of any classifier) and
 any checkpoint (``--ckpt_path PATH``). The JSON follows DESIGN.md's contract;
 ``--palette all`` nests one such object per palette under ``"palettes"``.
@@ -22,10 +22,11 @@ import numpy as np
 from dagger_lightning.actions import MODES, ActionSet
 from dagger_lightning.dagger.rollout import make_vector_env, rollout, summarise
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, check_palette
+from dagger_lightning.experts import ExpertConfig
 from dagger_lightning.seeds import check_test_seed
 from dagger_lightning.visuals import attention_figure, enlarge, write_video
 
-POLICIES = ("expert", "expert-quantised")
+POLICIES = ("expert", "expert-pid", "expert-quantised")
 
 
 @dataclass
@@ -66,6 +67,7 @@ def evaluate(
     check_test_seed(seed, episodes)
     learner = None
     transform = None
+    expert = None
     if ckpt_path is not None:
         from dagger_lightning.models import load_policy
 
@@ -73,6 +75,8 @@ def evaluate(
         name = str(ckpt_path)
     elif policy == "expert":
         name = "expert"
+    elif policy == "expert-pid":
+        name, expert = "expert-pid", ExpertConfig.plain_pid()
     elif policy == "expert-quantised":
         transform = QuantisedExpert(action_set or ActionSet()).transform
         name = "expert-quantised"
@@ -80,7 +84,7 @@ def evaluate(
         raise ValueError(f"Unknown policy {policy!r}; valid policies: {', '.join(POLICIES)} (or --ckpt_path PATH).")
     wants_pixels = learner is not None or video_dir is not None
     seeds = [seed + i for i in range(episodes)]
-    envs = make_vector_env(num_envs, palette, max_episode_steps, render_observations=wants_pixels)
+    envs = make_vector_env(num_envs, palette, max_episode_steps, render_observations=wants_pixels, expert=expert)
     start = time.perf_counter()
     try:
         results = rollout(

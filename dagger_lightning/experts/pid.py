@@ -70,13 +70,19 @@ class ExpertConfig:
     steer_gain: float = 1.765
     yaw_damping: float = 0.087
     speed_preview_time: float = 0.135
-    kp_cross: float = 0.12
-    kd_heading: float = 1.2
+    kp_cross: float = 0.026
+    kd_heading: float = 0.97
     gas_gain: float = 1.0
     brake_level: float = 0.296
     speed_margin: float = 2.0
     rear_slip_limit: float = 10.333
     abs_slip_limit: float = 0.508
+
+    @classmethod
+    def plain_pid(cls) -> ExpertConfig:
+        """The paper-fidelity variant: PD on cross-track and heading error, tuned on
+        seeds 1000-1019 (917.7 +- 12.8, min 870.4, 19/20 laps; pursuit does better)."""
+        return cls(lateral="pid", lateral_accel=275.0)
 
     def __post_init__(self) -> None:
         if self.lateral not in LATERALS:

@@ -87,6 +87,11 @@ def _grass_polygons() -> np.ndarray:
 
 
 _GRASS = _grass_polygons()
+_GRASS_CENTRES = _GRASS.mean(axis=1)
+# Farthest surface pixel from the camera's anchor (W/2, H/4), plus a patch's
+# half diagonal: patches farther than this (in pixels) from the car cannot touch
+# the surface, so the exact cull below runs on the few near ones only.
+_SURFACE_REACH = math.hypot(WINDOW_W / 2, WINDOW_H * 3 / 4) + GRASS_DIM * math.sqrt(2) * ZOOM * SCALE
 _FIELD = np.array(
     [(PLAYFIELD, PLAYFIELD), (PLAYFIELD, -PLAYFIELD), (-PLAYFIELD, -PLAYFIELD), (-PLAYFIELD, PLAYFIELD)],
     dtype=np.float64,
@@ -130,9 +135,11 @@ class FastRenderMixin:
     _road_cache_key: tuple | None = None
     _road_vertices: np.ndarray | None = None
     _font = None
+    _canvas: pygame.Surface | None = None
     _text_cache: tuple[str, pygame.Surface] | None = None
 
     def _road_arrays(self) -> np.ndarray:
+        """(P, 4, 2) vertices of the track's polygons, stacked once per track."""
         key = (id(self.road_poly), len(self.road_poly))
         if key != self._road_cache_key:
             self._road_vertices = np.array([poly for poly, _ in self.road_poly], dtype=np.float64)
@@ -149,10 +156,13 @@ class FastRenderMixin:
             gfxdraw.pixel(probe, 0, 0, self.bg_color)
             surf.fill(probe.get_at((0, 0)))
         else:
+            surf.fill((0, 0, 0))  # the reused canvas must start black, as a new Surface does
             gfxdraw.aapolygon(surf, field.tolist(), self.bg_color)
             gfxdraw.filled_polygon(surf, field.tolist(), self.bg_color)
 
-        grass = transform(_GRASS, angle, zoom, translation)
+        car = np.array(self.car.hull.position, dtype=np.float64)
+        near = np.flatnonzero(np.hypot(*(_GRASS_CENTRES - car).T) * zoom <= _SURFACE_REACH + 2 * _DRAW_MARGIN)
+        grass = transform(_GRASS[near], angle, zoom, translation)
         for index in np.flatnonzero(_visible(grass)):
             poly = grass[index].tolist()
             gfxdraw.aapolygon(surf, poly, self.grass_color)
@@ -175,7 +185,9 @@ class FastRenderMixin:
         if "t" not in self.__dict__:
             return None  # reset() not called yet
 
-        self.surf = pygame.Surface((WINDOW_W, WINDOW_H))
+        if self._canvas is None:
+            self._canvas = pygame.Surface((WINDOW_W, WINDOW_H))
+        self.surf = self._canvas  # reused: _fast_render_road paints every pixel first
         angle = -self.car.hull.angle
         zoom = 0.1 * SCALE * max(1 - self.t, 0) + ZOOM * SCALE * min(self.t, 1)
         scroll_x = -(self.car.hull.position[0]) * zoom

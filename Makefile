@@ -41,6 +41,7 @@ format: install
 bench: install
 	$(PY) bench/envs.py
 	$(PY) bench/models.py
+	$(PY) bench/rollouts.py
 
 clean:
 	rm -rf runs .pytest_cache

@@ -35,3 +35,32 @@ def test_bad_palette_and_policy_exit_nonzero_with_one_sentence():
                               capture_output=True, text=True, timeout=120)  # fmt: skip
         assert done.returncode == 2
         assert expected in done.stderr and done.stderr.count("\n") == 1
+
+
+def test_unwritable_output_is_refused_before_any_episode(tmp_path, capsys):
+    target = tmp_path / "missing" / "out.json"
+    assert main(["--episodes", "1", "--output", str(target), "--no_progress"]) == 2
+    assert "cannot be written" in capsys.readouterr().err
+    assert not target.exists()
+
+
+def test_video_and_attention_pictures(tmp_path):
+    import lightning as L
+
+    from dagger_lightning.models import AttentionPolicy
+
+    policy = AttentionPolicy()
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, max_epochs=0)
+    trainer.strategy.connect(policy)
+    trainer.save_checkpoint(tmp_path / "attention.ckpt")
+    result = evaluate(
+        ckpt_path=str(tmp_path / "attention.ckpt"),
+        episodes=1,
+        max_episode_steps=30,
+        video_dir=str(tmp_path / "videos"),
+        attention_dir=str(tmp_path / "attention"),
+        progress=False,
+    )
+    assert result["episodes"][0]["length"] == 30
+    assert (tmp_path / "videos" / "normal_seed1000.mp4").stat().st_size > 1000
+    assert (tmp_path / "attention" / "normal_seed1000.png").read_bytes()[:4] == b"\x89PNG"

@@ -132,3 +132,11 @@ def test_attention_overlay_figure(tmp_path):
     maps = AttentionPolicy().attention_maps(frames).numpy()
     path = attention_figure(frames.numpy(), maps, tmp_path / "attention.png")
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_nan_loss_stops_training_with_a_clear_message():
+    policy = ARCHITECTURES["feedforward"]()
+    with torch.no_grad():
+        policy.head[-1].weight.fill_(float("nan"))
+    with pytest.raises(FloatingPointError, match="Training loss became nan .* last checkpoint is kept"):
+        policy.training_step(_batch(policy, 8), 0)

@@ -174,10 +174,16 @@ class PolicyModule(L.LightningModule):
         colour = 0.5 * strength * (2 * torch.rand(b, 3, 1, 1, device=frames.device) - 1)
         return (frames * brightness + colour).clamp_(0.0, 1.0)
 
-    def model_step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
+    def batch_frames(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
+        """The batch's uint8 frames as float [B, 3, H, W] in [0, 1], jittered in training."""
         frames = batch["frames"].permute(0, 3, 1, 2).float().div_(255.0)
-        if stage == "train":
-            frames = self.augment(frames)
+        return self.augment(frames) if stage == "train" else frames
+
+    def log_loss(self, stage: str, loss: torch.Tensor) -> None:
+        self.log(f"{stage}/loss", loss, on_step=stage == "train", on_epoch=True, prog_bar=True)
+
+    def model_step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
+        frames = self.batch_frames(batch, stage)
         logits = self(frames)
         labels = batch["labels"]
         loss = torch.zeros((), device=frames.device)
@@ -187,13 +193,7 @@ class PolicyModule(L.LightningModule):
             metric = self.metrics[f"{stage}_acc"][i]
             metric(head_logits, target)
             self.log(f"{stage}/acc_{name}", metric, on_step=False, on_epoch=True)
-        self.log(
-            f"{stage}/loss",
-            loss,
-            on_step=stage == "train",
-            on_epoch=True,
-            prog_bar=True,
-        )
+        self.log_loss(stage, loss)
         return loss
 
     def _class_weights(self, head: int, target: torch.Tensor, stage: str) -> torch.Tensor | None:

@@ -80,19 +80,10 @@ class PilotNetPolicy(PolicyModule):
         return actions
 
     def model_step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
-        frames = batch["frames"].permute(0, 3, 1, 2).float().div_(255.0)
-        if stage == "train":
-            frames = self.augment(frames)
-        pred = self(frames)
+        pred = self(self.batch_frames(batch, stage))
         target = batch["actions"][:, : pred.shape[1]]
         loss = F.mse_loss(pred, target)
-        self.log(
-            f"{stage}/loss",
-            loss,
-            on_step=stage == "train",
-            on_epoch=True,
-            prog_bar=True,
-        )
+        self.log_loss(stage, loss)
         self.log(
             f"{stage}/mae_steer",
             (pred[:, 0] - target[:, 0]).abs().mean(),

@@ -1,0 +1,52 @@
+"""Rollout steps/s with each architecture's (untrained) policy acting, at num_envs 1 and 2.
+
+The learner acts every step (beta = 0) with batched inference in the main process;
+the expert labels every state in the env workers. Episodes are capped so each
+measurement is short.
+
+    python bench/rollouts.py [--steps 400] [--episodes 2]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import time
+
+import numpy as np
+import torch
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+from dagger_lightning.dagger.rollout import make_vector_env, rollout  # noqa: E402
+from dagger_lightning.models import ARCHITECTURES  # noqa: E402
+
+
+def steps_per_second(name: str, num_envs: int, steps: int, episodes: int) -> float:
+    policy = ARCHITECTURES[name]()
+    envs = make_vector_env(num_envs, "normal", steps)
+    try:
+        rollout(envs, [0] * num_envs, policy=policy, beta=0.0, rng=np.random.default_rng(0))  # warm-up
+        start = time.perf_counter()
+        results = rollout(envs, list(range(episodes)), policy=policy, beta=0.0, rng=np.random.default_rng(0))
+        elapsed = time.perf_counter() - start
+    finally:
+        envs.close()
+    return sum(r.length for r in results) / elapsed
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--steps", type=int, default=400, help="step cap per episode")
+    parser.add_argument("--episodes", type=int, default=2, help="episodes per measurement")
+    args = parser.parse_args()
+    torch.set_num_threads(1)  # the env workers need the other core
+    print(f"{'architecture':<20} {'steps/s num_envs=1':>19} {'steps/s num_envs=2':>19} {'scaling':>8}")
+    for name in ARCHITECTURES:
+        one = steps_per_second(name, 1, args.steps, args.episodes)
+        two = steps_per_second(name, 2, args.steps, args.episodes)
+        print(f"{name:<20} {one:>19.0f} {two:>19.0f} {two / one:>7.2f}x")
+
+
+if __name__ == "__main__":
+    main()

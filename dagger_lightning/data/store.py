@@ -103,6 +103,19 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+def _write_frames(f, episodes: list[EpisodeRecord]) -> None:
+    """Write the episodes' frames as one .npy array, episode by episode.
+
+    Streaming avoids concatenating a round's frames in memory (a second copy of
+    ~27 kB per state), which used to set the process's peak.
+    """
+    shape = (sum(len(e) for e in episodes), *episodes[0].frames.shape[1:])
+    header = {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint8)), "fortran_order": False, "shape": shape}
+    np.lib.format.write_array_header_1_0(f, header)
+    for e in episodes:
+        f.write(memoryview(np.ascontiguousarray(e.frames)).cast("B"))
+
+
 def _fsync_dir(path: Path) -> None:
     fd = os.open(path, os.O_RDONLY)
     try:
@@ -200,34 +213,34 @@ class AggregateStore:
             return None
         mine = [s for s in self.shards() if s["rank"] == rank]
         name = f"r{round_index:03d}-k{rank:02d}-s{len(mine):04d}"
-        frames = np.concatenate([e.frames for e in episodes])
-        meta = np.zeros(len(frames), dtype=META_DTYPE)
+        total = sum(len(e) for e in episodes)
+        meta = np.zeros(total, dtype=META_DTYPE)
         offset = 0
         for e in episodes:
-            rows = slice(offset, offset + len(e))
-            meta["expert_action"][rows] = e.expert_actions
-            meta["label"][rows] = e.labels
-            meta["learner_acted"][rows] = e.learner_acted
-            meta["round"][rows] = e.round
-            meta["episode"][rows] = e.seed
-            meta["step"][rows] = np.arange(len(e))
-            meta["seed"][rows] = e.seed
-            meta["palette"][rows] = e.palette.encode()
+            span = slice(offset, offset + len(e))
+            meta["expert_action"][span] = e.expert_actions
+            meta["label"][span] = e.labels
+            meta["learner_acted"][span] = e.learner_acted
+            meta["round"][span] = e.round
+            meta["episode"][span] = e.seed
+            meta["step"][span] = np.arange(len(e))
+            meta["seed"][span] = e.seed
+            meta["palette"][span] = e.palette.encode()
             offset += len(e)
         files = {}
-        for kind, array in (("frames", frames), ("meta", meta)):
+        writers = (
+            ("frames", lambda f: _write_frames(f, episodes)),
+            ("meta", lambda f: np.save(f, meta, allow_pickle=False)),
+        )
+        for kind, write in writers:
             path = self.root / f"{name}.{kind}.npy"
-            atomic_write_bytes(path, lambda f, a=array: np.save(f, a, allow_pickle=False))
-            files[kind] = {
-                "file": path.name,
-                "sha256": _sha256(path),
-                "bytes": path.stat().st_size,
-            }
+            atomic_write_bytes(path, write)
+            files[kind] = {"file": path.name, "sha256": _sha256(path), "bytes": path.stat().st_size}
         entry = {
             "name": name,
             "round": round_index,
             "rank": rank,
-            "rows": len(frames),
+            "rows": total,
             "episodes": len(episodes),
             "files": files,
         }

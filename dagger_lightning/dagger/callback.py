@@ -265,7 +265,6 @@ class DAggerCallback(L.Callback):
         }
         self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
         self._log(trainer, record)
-        pl_module.log("dagger_return", stats["return_mean"], on_epoch=True, logger=False)
         if improved:
             trainer.save_checkpoint(self.checkpoint_dir(trainer) / BEST_CHECKPOINT)
         if trainer.is_global_zero:

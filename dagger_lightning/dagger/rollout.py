@@ -194,6 +194,8 @@ def rollout(
             if not action_set.predicts_pedals:
                 chosen[:, 1:] = expert_actions[:, 1:]  # cruise control: the expert's speed loop
             actions[~expert_acts] = chosen[~expert_acts]
+            # One vectorised encode per step for every env: does the learner pick the expert's classes?
+            agrees = (action_set.encode(learner_actions) == action_set.encode(expert_actions)).all(axis=1)
         for slot in np.flatnonzero(active):
             buf = buffers[slot]
             result = results[slot_episode[slot]]
@@ -205,11 +207,7 @@ def rollout(
                 buf["video"].append(np.array(obs[slot]))
             if learner_actions is not None:
                 result.compared_steps += 1
-                same = np.array_equal(
-                    action_set.encode(learner_actions[slot]),
-                    action_set.encode(expert_actions[slot]),
-                )
-                result.agreement_steps += int(same)
+                result.agreement_steps += int(agrees[slot])
                 result.learner_steps += int(not expert_acts[slot])
         obs, reward, terminated, truncated, info = envs.step(actions)
         expert_actions = info["expert_action"].astype(np.float32)

@@ -231,10 +231,6 @@ def main(argv: list[str] | None = None) -> int:
         action_set = ActionSet(mode=args.action_mode, steering_buckets=args.steering_buckets)
         if args.ckpt_path is None and args.policy is None:
             args.policy = "expert"
-        if args.policy is not None and args.policy not in POLICIES:
-            raise ValueError(
-                f"Unknown policy {args.policy!r}; valid policies: {', '.join(POLICIES)} (or --ckpt_path PATH)."
-            )
         results = {}
         for palette in palettes:
             results[palette] = evaluate(

@@ -191,12 +191,11 @@ class PIDExpert:
         return int(window[np.argmin(dist)])
 
     @staticmethod
-    def _cross_track(line: RacingLine, index: int, position: np.ndarray) -> float:
-        """Signed distance of ``position`` from the line at ``index`` (positive = right)."""
+    def _line_frame(line: RacingLine, index: int) -> tuple[np.ndarray, np.ndarray]:
+        """Unit direction of the line at ``index`` and the unit normal to its right."""
         direction = line.points[(index + 1) % len(line.points)] - line.points[index]
         direction = direction / max(float(np.linalg.norm(direction)), 1e-9)
-        normal_right = np.array([direction[1], -direction[0]])
-        return float((position - line.points[index]) @ normal_right)
+        return direction, np.array([direction[1], -direction[0]])
 
     def _point_ahead(self, line: RacingLine, index: int, distance: float) -> np.ndarray:
         target_arc = (line.arc[index] + distance) % line.length
@@ -244,11 +243,8 @@ class PIDExpert:
             # Turning left faster than the line does calls for steering right.
             steer += cfg.yaw_damping * (hull.angularVelocity - line.heading_rate[index] * speed)
         else:
-            nxt = line.points[(index + 1) % len(line.points)]
-            direction = nxt - line.points[index]
-            direction /= max(np.linalg.norm(direction), 1e-9)
-            normal_right = np.array([direction[1], -direction[0]])
-            cross_track = self._cross_track(line, index, position)
+            direction, normal_right = self._line_frame(line, index)
+            cross_track = float((position - line.points[index]) @ normal_right)  # positive = right of the line
             heading_error = math.atan2(float(forward @ normal_right), float(forward @ direction))
             steer = -(cfg.kp_cross * cross_track + cfg.kd_heading * heading_error)
         return float(np.clip(steer, -1.0, 1.0)), index, line, speed

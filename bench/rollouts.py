@@ -13,7 +13,6 @@ import argparse
 import os
 import time
 
-import numpy as np
 import torch
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -26,9 +25,9 @@ def steps_per_second(name: str, num_envs: int, steps: int, episodes: int) -> flo
     policy = ARCHITECTURES[name]()
     envs = make_vector_env(num_envs, "normal", steps)
     try:
-        rollout(envs, [0] * num_envs, policy=policy, beta=0.0, rng=np.random.default_rng(0))  # warm-up
+        rollout(envs, [0] * num_envs, policy=policy, beta=0.0, mix_seed=0)  # warm-up
         start = time.perf_counter()
-        results = rollout(envs, list(range(episodes)), policy=policy, beta=0.0, rng=np.random.default_rng(0))
+        results = rollout(envs, list(range(episodes)), policy=policy, beta=0.0, mix_seed=0)
         elapsed = time.perf_counter() - start
     finally:
         envs.close()

@@ -12,14 +12,17 @@ from __future__ import annotations
 
 import os
 import sys
+import tempfile
 from pathlib import Path
 
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
+from lightning.pytorch.plugins.io import TorchCheckpointIO
 
+from dagger_lightning.checkpoint_io import AtomicCheckpointIO
 from dagger_lightning.dagger.callback import CHECKPOINT_DIRNAME, DAggerCallback
 from dagger_lightning.data import AggregatedDataModule
-from dagger_lightning.models import PolicyModule
+from dagger_lightning.models import ARCHITECTURES, PolicyModule, check_checkpoint_matches
 
 EXTRA_COMMANDS = {"evaluate": "measure the expert or a checkpoint on test seeds"}
 
@@ -37,13 +40,72 @@ class DaggerCLI(LightningCLI):
         if isinstance(logger, dict) or hasattr(logger, "class_path"):
             if "Wandb" in str(logger.class_path) and logger.init_args.get("save_dir") in (None, "", "."):
                 logger.init_args.save_dir = str(root)  # keep W&B's files inside the run folder
-        Path(root).mkdir(parents=True, exist_ok=True)
+        try:
+            Path(root).mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryFile(dir=root):
+                pass
+        except OSError as error:
+            raise ValueError(
+                f"--trainer.default_root_dir {str(root)!r} cannot be written ({error.strerror}); pass a writable one."
+            ) from error
+
+    def _parse_ckpt_path(self) -> None:
+        """Check ``--ckpt_path`` before anything runs, then take the model's settings from it.
+
+        LightningCLI's own version replaces the configured model with the
+        checkpoint's hyperparameters without a word, and fails with a parser dump
+        on a foreign file; here a checkpoint of another architecture or action set
+        than the configuration asks for is refused in one sentence.
+        """
+        subcommand = self.config.get("subcommand")
+        if not subcommand:
+            return
+        config = self.config[subcommand]
+        ckpt_path = config.get("ckpt_path")
+        if ckpt_path == "last":
+            root = config.trainer.default_root_dir or os.getcwd()
+            ckpt_path = Path(root) / CHECKPOINT_DIRNAME / "last.ckpt"
+            if not ckpt_path.is_file():
+                return  # Lightning warns and starts afresh
+        elif not ckpt_path or ckpt_path in ("best", "hpc", "registry"):
+            return
+        model = config.model
+        init_args = dict(vars(model.init_args)) if model.get("init_args") else {}
+        checkpoint = check_checkpoint_matches(ckpt_path, model.class_path, init_args)
+        hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
+        self.config = self.parser.parse_object(
+            {subcommand: {"model": {"class_path": checkpoint["policy_class"], "init_args": hparams}}}, self.config
+        )
 
     def before_fit(self) -> None:
+        strategy = self.trainer.strategy
+        if type(strategy.checkpoint_io) is TorchCheckpointIO:  # a user's own plugin is left alone
+            strategy.checkpoint_io = AtomicCheckpointIO()
         root = Path(self.trainer.default_root_dir)
         for callback in self.trainer.callbacks:
             if isinstance(callback, ModelCheckpoint) and callback.dirpath is None:
                 callback.dirpath = str(root / CHECKPOINT_DIRNAME)
+
+
+def _resolve_model_name(argv: list[str]) -> list[str]:
+    """Accept ``--model attention`` as ``--model AttentionPolicy``; refuse an unknown bare name in one sentence."""
+    names = {cls.__name__: cls.__name__ for cls in ARCHITECTURES.values()}
+    names.update({short: cls.__name__ for short, cls in ARCHITECTURES.items()})
+    argv = list(argv)
+    for i, arg in enumerate(argv):
+        if arg == "--model" and i + 1 < len(argv):
+            index, value = i + 1, argv[i + 1]
+        elif arg.startswith("--model="):
+            index, value = i, arg.partition("=")[2]
+        else:
+            continue
+        if not value.isidentifier():  # a dotted class path, a config file or a dict: jsonargparse's job
+            continue
+        if value not in names:
+            valid = ", ".join(f"{short} ({cls.__name__})" for short, cls in ARCHITECTURES.items())
+            raise ValueError(f"Unknown architecture --model {value!r}; valid architectures are: {valid}.")
+        argv[index] = names[value] if index == i + 1 else f"--model={names[value]}"
+    return argv
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -57,7 +119,10 @@ def main(argv: list[str] | None = None) -> None:
     if not argv or argv[0] in ("-h", "--help"):
         print("Extra subcommands: " + "; ".join(f"{k}: {v}" for k, v in EXTRA_COMMANDS.items()))
     try:
-        _run_lightning_cli(argv, from_command_line)
+        argv = _resolve_model_name(argv)
+        if from_command_line:  # LightningCLI reads sys.argv itself and warns when also given args
+            sys.argv[1:] = argv
+        _run_lightning_cli(None if from_command_line else argv)
     except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RuntimeError, FloatingPointError) as error:
         # Errors a user causes (a bad value, a missing file, damaged data) end in one
         # sentence; DAGGER_DEBUG=1 shows the traceback.
@@ -67,12 +132,12 @@ def main(argv: list[str] | None = None) -> None:
         sys.exit(2)
 
 
-def _run_lightning_cli(argv: list[str], from_command_line: bool) -> None:
+def _run_lightning_cli(argv: list[str] | None) -> None:
     DaggerCLI(
         PolicyModule,
         AggregatedDataModule,
         subclass_mode_model=True,
-        args=None if from_command_line else argv,
+        args=argv,
         save_config_kwargs={"overwrite": True},
         trainer_defaults={
             # last.ckpt after every epoch; DAggerCallback writes best.ckpt by validation return.

@@ -1,6 +1,9 @@
 """End to end on the real CarRacing: `fit` through the CLI, then `evaluate` of its checkpoint."""
 
 import json
+import os
+import shutil
+import signal
 import subprocess
 import sys
 
@@ -42,9 +45,9 @@ def run(tmp_path_factory):
 def test_aggregate_grows_and_learner_states_are_expert_labelled(run):
     store = AggregateStore(run / "data")
     shards = store.shards()
-    assert [s["round"] for s in shards] == [0, 1]
-    assert [s["rows"] for s in shards] == [240, 240]  # 2 episodes x 120 steps per round
-    (_, meta0), (_, meta1) = store.open()
+    assert [(s["round"], s["episodes"], s["rows"]) for s in shards] == [(0, 1, 120)] * 2 + [(1, 1, 120)] * 2
+    arrays = store.open()  # one shard per episode, committed as it ended
+    meta0, meta1 = (np.concatenate([m for _, m in arrays[i : i + 2]]) for i in (0, 2))
     assert not meta0["learner_acted"].any()  # round 0: beta = 1
     learner = meta1["learner_acted"].astype(bool)
     assert 0.2 < learner.mean() < 0.8  # round 1: beta = 0.5, a Bernoulli draw per step
@@ -83,7 +86,7 @@ def test_evaluate_reads_the_best_checkpoint(run, tmp_path):
 def test_resume_ends_with_the_same_aggregate(run, tmp_path):
     fit(tmp_path, "--trainer.max_epochs", "1")  # stops after round 0's training and round 1's collection
     partial = AggregateStore(tmp_path / "data")
-    assert [s["round"] for s in partial.shards()] == [0, 1]
+    assert [s["round"] for s in partial.shards()] == [0, 0, 1, 1]
     fit(tmp_path, "--ckpt_path", str(tmp_path / "checkpoints" / "last.ckpt"))
     assert AggregateStore(tmp_path / "data").checksum() == AggregateStore(run / "data").checksum()
     state = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)
@@ -96,3 +99,82 @@ def test_fresh_run_refuses_a_folder_with_data(run):
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert done.returncode != 0
     assert "already holds" in done.stderr and "--ckpt_path" in done.stderr
+
+
+def _killed_fit(root, crash_at, *extra):
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(root), *extra]
+    env = {**os.environ, "DAGGER_LIGHTNING_CRASH_AT": crash_at}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == -signal.SIGKILL, f"{crash_at} was not reached: {done.stderr[-2000:]}"
+    store = AggregateStore(root / "data")
+    store.verify()  # what is committed is whole
+    return [s["name"] for s in store.shards()]
+
+
+def _model_and_dagger_state(root):
+    state = torch.load(root / "checkpoints" / "last.ckpt", weights_only=True)
+    dagger = next(v for k, v in state["callbacks"].items() if "DAggerCallback" in k)
+    return state["state_dict"], dagger
+
+
+def test_sigkill_anywhere_then_resume_gives_the_uninterrupted_run(run, tmp_path):
+    last = ["--ckpt_path", "last"]
+    # Writes in round 0: the resume point (1), episode 0's frames, meta and manifest (2-4), episode 1's frames (5).
+    assert _killed_fit(tmp_path, "file-write:5") == ["r000-k00-e0000"]
+    assert list((tmp_path / "data").glob(".r000-k00-e0001.frames.npy.*.tmp")), "the kill was not mid-write"
+    # Resumed: round 0's missing episode, training, then killed after round 1's first episode.
+    assert _killed_fit(tmp_path, "episode-committed:2", *last) == ["r000-k00-e0000", "r000-k00-e0001", "r001-k00-e0000"]
+    # Resumed: round 1's missing episode, then killed in the middle of round 1's training epoch.
+    names = _killed_fit(tmp_path, "train-batch:2", *last)
+    assert names == ["r000-k00-e0000", "r000-k00-e0001", "r001-k00-e0000", "r001-k00-e0001"]
+    fit(tmp_path, *last)
+
+    store = AggregateStore(tmp_path / "data")
+    assert not list((tmp_path / "data").glob(".*.tmp"))  # the half-written file was swept, never read
+    seeds = [tuple(s["seeds"]) for s in store.shards()]
+    assert len(seeds) == len(set(seeds)) == 4  # every episode once
+    # Same aggregate, same weights, same validation returns as the run that was never killed.
+    assert store.checksum() == AggregateStore(run / "data").checksum()
+    weights, dagger = _model_and_dagger_state(tmp_path)
+    ref_weights, ref_dagger = _model_and_dagger_state(run)
+    assert dagger["history"] == ref_dagger["history"]
+    assert weights.keys() == ref_weights.keys()
+    assert all(torch.equal(weights[k], ref_weights[k]) for k in weights)
+
+
+def test_same_seed_gives_the_same_run(run, tmp_path):
+    fit(tmp_path)
+    assert AggregateStore(tmp_path / "data").checksum() == AggregateStore(run / "data").checksum()
+    weights, dagger = _model_and_dagger_state(tmp_path)
+    ref_weights, ref_dagger = _model_and_dagger_state(run)
+    assert dagger["history"] == ref_dagger["history"]
+    assert all(torch.equal(weights[k], ref_weights[k]) for k in weights)
+
+
+def test_nan_loss_stops_with_one_sentence_and_keeps_the_checkpoint_and_data(tmp_path):
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(tmp_path),
+           "--model.lr", "1e30"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines()[-1].startswith("error: Training loss became nan"), done.stderr[-1500:]
+    state = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)  # the resume point, whole
+    assert all(torch.isfinite(v).all() for v in state["state_dict"].values() if v.is_floating_point())
+    store = AggregateStore(tmp_path / "data")
+    store.verify()
+    assert store.num_episodes() == 2  # round 0 is kept
+
+
+def test_damaged_shard_is_named_before_training_uses_it(run, tmp_path):
+    shutil.copytree(run, tmp_path / "run")
+    frames = sorted((tmp_path / "run" / "data").glob("r001-*.frames.npy"))[0]
+    with open(frames, "r+b") as f:  # flip one byte of one frame
+        f.seek(-100, os.SEEK_END)
+        byte = f.read(1)
+        f.seek(-100, os.SEEK_END)
+        f.write(bytes([byte[0] ^ 0xFF]))
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(tmp_path / "run"),
+           "--ckpt_path", "last", "--dagger.rounds", "3"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: Data file") and frames.name in last and "fails its checksum" in last, last

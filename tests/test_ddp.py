@@ -1,4 +1,4 @@
-"""Two-process DDP on CPU (gloo): each rank rolls out its own seeds and writes its own shard."""
+"""Two-process DDP on CPU (gloo): each rank rolls out its own seeds and writes its own shards."""
 
 import subprocess
 import sys
@@ -21,8 +21,8 @@ def test_two_rank_round(tmp_path):
     assert done.returncode == 0, done.stderr[-3000:]
     store = AggregateStore(tmp_path / "data")
     shards = store.shards()
-    assert sorted(s["rank"] for s in shards) == [0, 1]
-    assert all(s["rows"] == 120 for s in shards)
+    assert sorted(s["rank"] for s in shards) == [0, 0, 1, 1]  # one shard per episode, two per rank
+    assert all(s["rows"] == 60 for s in shards)
     episodes = {int(e) for _, meta in store.open() for e in set(meta["episode"].tolist())}
     assert episodes == set(training_seeds(0, 0, 0, 2)) | set(training_seeds(0, 0, 1, 2))
     assert (tmp_path / "checkpoints" / "best.ckpt").is_file()

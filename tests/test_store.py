@@ -52,14 +52,14 @@ def test_altered_or_truncated_file_is_detected(tmp_path):
 def test_uncommitted_files_are_ignored_and_swept(tmp_path):
     store = AggregateStore(tmp_path)
     store.append([_episode(1)], round_index=0)
-    (tmp_path / "r001-k00-s0001.frames.npy").write_bytes(b"half a shard")
+    (tmp_path / "r001-k00-e0001.frames.npy").write_bytes(b"half a shard")
     (tmp_path / ".manifest-rank00.json.abc.tmp").write_text("{")
     assert len(store) == 5
     store.sweep()
     assert sorted(p.name for p in tmp_path.iterdir()) == [
         "manifest-rank00.json",
-        "r000-k00-s0000.frames.npy",
-        "r000-k00-s0000.meta.npy",
+        "r000-k00-e0000.frames.npy",
+        "r000-k00-e0000.meta.npy",
     ]
 
 
@@ -85,3 +85,11 @@ def test_other_action_set_is_refused(tmp_path):
     AggregateStore(tmp_path, action_set={"mode": "factorised"}).append([_episode(1)], round_index=0)
     with pytest.raises(ValueError, match="was labelled with action set"):
         AggregateStore(tmp_path, action_set={"mode": "steering-only"}).shards()
+
+
+def test_an_episode_is_committed_once(tmp_path):
+    store = AggregateStore(tmp_path)
+    store.append([_episode(1)], round_index=0, episode_index=3)
+    with pytest.raises(ValueError, match="r000-k00-e0003.*already committed"):
+        store.append([_episode(1)], round_index=0, episode_index=3)
+    assert len(store) == 5

@@ -9,17 +9,25 @@ The loop, as the paper's pseudo-code reads::
                           round i + 1: roll out pi_{i+1}, label, append to D
 
 Data is appended in ``on_train_epoch_end`` because Lightning rebuilds loaders
-before ``on_train_epoch_start`` (Lightning issue #20407). The callback's
-``state_dict`` records the committed shards, so ``fit --ckpt_path last`` resumes
-in the right round with the same aggregate (shards a crash left behind past the
-checkpoint are dropped and collected again, identically, from the same seeds).
-Under DDP each rank rolls out its own seeds and writes its own shard; all ranks
+before ``on_train_epoch_start`` (Lightning issue #20407).
+
+Crash safety: before a round's first episode the callback writes ``last.ckpt``
+(the resume point: weights, optimiser, loops, and ``collecting = i``); each
+episode is committed to the store as its own shard the moment it ends. After a
+kill, ``fit --ckpt_path last`` restores that point, keeps the episodes the round
+already committed and drives only the missing ones, with the same weights and
+the same per-episode draws, so the aggregate ends exactly as without the crash.
+Every epoch's randomness (shuffling, dropout, jitter) is seeded from
+``(seed, epoch)``, so an epoch trained again after a kill trains the same.
+Under DDP each rank rolls out its own seeds and writes its own shards; all ranks
 then wait and read the same aggregate.
 """
 
 from __future__ import annotations
 
+import json
 import math
+import random
 import time
 from pathlib import Path
 from typing import Any
@@ -32,11 +40,23 @@ from lightning.pytorch.utilities import rank_zero_info
 from dagger_lightning.dagger.rollout import make_vector_env, rollout, summarise
 from dagger_lightning.dagger.schedules import BetaSchedule
 from dagger_lightning.data.datamodule import AggregatedDataModule
+from dagger_lightning.data.store import atomic_write_bytes
 from dagger_lightning.envs import MAX_EPISODE_STEPS, check_palette
+from dagger_lightning.faults import crash_point
 from dagger_lightning.seeds import training_seeds, validation_seeds
 from dagger_lightning.visuals import attention_figure, enlarge, write_video
 
 BEST_CHECKPOINT = "best.ckpt"
+# The run's metrics per DAgger round and per epoch, for `report` (rewritten atomically each epoch).
+HISTORY_FILE = "history.json"
+HISTORY_VERSION = 1
+# Epoch-level metrics copied from Lightning's logged values into history.json.
+_EPOCH_METRICS = {
+    "train/loss_epoch": "train_loss",
+    "val/loss": "val_loss",
+    "val/acc_steer": "val_acc_steer",
+    "val/acc_pedal": "val_acc_pedal",
+}
 CHECKPOINT_DIRNAME = "checkpoints"
 # Frames of the validation video shown in the attention figure.
 _ATTENTION_FRAMES = 4
@@ -103,9 +123,11 @@ class DAggerCallback(L.Callback):
         self.log_video = log_video
         # Resumable state.
         self.collected_rounds = 0
+        self.collecting: int | None = None  # the round whose resume point is written
         self.shards: list[str] = []
         self.best_return = -math.inf
         self.history: list[dict[str, float]] = []
+        self.epochs: list[dict[str, float]] = []
         self.timings = {"rollout_s": 0.0, "validation_s": 0.0}
         self._envs = None
 
@@ -113,17 +135,21 @@ class DAggerCallback(L.Callback):
     def state_dict(self) -> dict[str, Any]:
         return {
             "collected_rounds": self.collected_rounds,
+            "collecting": self.collecting,
             "shards": list(self.shards),
             "best_return": self.best_return,
             "history": list(self.history),
+            "epochs": list(self.epochs),
             "timings": dict(self.timings),
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.collected_rounds = state_dict["collected_rounds"]
+        self.collecting = state_dict.get("collecting")
         self.shards = list(state_dict["shards"])
         self.best_return = state_dict["best_return"]
         self.history = list(state_dict["history"])
+        self.epochs = list(state_dict.get("epochs", []))
         self.timings = dict(state_dict.get("timings", self.timings))
 
     # -- helpers -------------------------------------------------------------------
@@ -140,6 +166,17 @@ class DAggerCallback(L.Callback):
     def checkpoint_dir(self, trainer: L.Trainer) -> Path:
         return Path(trainer.default_root_dir) / CHECKPOINT_DIRNAME
 
+    def _save_resume_point(self, trainer: L.Trainer) -> None:
+        """Write ``last.ckpt`` where ``ModelCheckpoint(save_last=True)`` does, so ``--ckpt_path last`` finds it."""
+        for callback in trainer.checkpoint_callbacks:
+            if callback.save_last and callback.dirpath:
+                path = str(Path(callback.dirpath) / f"{callback.CHECKPOINT_NAME_LAST}{callback.FILE_EXTENSION}")
+                callback.last_model_path = path  # its own file: overwritten next epoch, not versioned
+                break
+        else:
+            path = str(self.checkpoint_dir(trainer) / "last.ckpt")
+        trainer.save_checkpoint(path)
+
     def _vector_env(self):
         """The rollout envs, started once per fit (worker start-up costs seconds)."""
         if self._envs is None:
@@ -150,6 +187,36 @@ class DAggerCallback(L.Callback):
         if self._envs is not None:
             self._envs.close()
             self._envs = None
+
+    def _write_history(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """``history.json`` in the run folder: what the run is, and its metrics so far."""
+        if not trainer.is_global_zero:
+            return
+        hparams = {k: v for k, v in pl_module.hparams.items() if not k.startswith("_")}
+        body = {
+            "version": HISTORY_VERSION,
+            "model": type(pl_module).__name__,
+            "hparams": hparams,
+            "dagger": {
+                "rounds": self.rounds,
+                "epochs_per_round": self.epochs_per_round,
+                "episodes_per_round": self.episodes_per_round,
+                "max_episode_steps": self.max_episode_steps,
+                "validation_episodes": self.validation_episodes,
+                "beta": self.schedule.name,
+                "beta_value": self.schedule.value,
+                "beta_decay": self.schedule.decay,
+                "palette": self.palette,
+                "seed": self.seed,
+                "devices": trainer.world_size,
+            },
+            "finished": len(self.history) >= self.rounds,
+            "rounds": self.history,
+            "epochs": self.epochs,
+            "timings": self.timings,
+        }
+        data = json.dumps(body, indent=1, default=float).encode()
+        atomic_write_bytes(Path(trainer.default_root_dir) / HISTORY_FILE, lambda f: f.write(data))
 
     def _log(self, trainer: L.Trainer, metrics: dict[str, float]) -> None:
         for logger in trainer.loggers:
@@ -168,72 +235,109 @@ class DAggerCallback(L.Callback):
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         store = self._datamodule(trainer).store
-        if self.collected_rounds == 0:
+        if self.collected_rounds == 0 and self.collecting is None:
             if store.shards():
                 raise RuntimeError(
                     f"The data folder {str(store.root)!r} already holds {len(store)} states of another run; "
-                    "resume it with --ckpt_path, or start afresh with another --trainer.default_root_dir."
+                    "resume it with --ckpt_path last, or start afresh with another --trainer.default_root_dir."
                 )
             store.sweep()
             self._collect(trainer, pl_module, 0)
-        else:
-            if trainer.is_global_zero:
-                store.keep_only(self.shards)
-            trainer.strategy.barrier()
+            return
+        # Resuming: D is what the checkpoint committed, plus the episodes the round
+        # being collected had finished before the crash.
+        if trainer.is_global_zero:
+            keep = set(self.shards)
+            if self.collecting is not None:
+                keep |= {s["name"] for s in store.shards() if s["round"] == self.collecting}
+            store.keep_only(sorted(keep))
+        trainer.strategy.barrier()
+        if self.collecting is not None:
+            self._collect(trainer, pl_module, self.collecting, resumed=True)
+
+    def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        # The epoch's draws depend on (seed, epoch) only, not on what ran before in this process.
+        state = np.random.SeedSequence([self.seed, trainer.current_epoch]).generate_state(2)
+        torch.manual_seed(int(state[0]))
+        np.random.seed(int(state[1]))
+        random.seed(int(state[1]))
+
+    def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, *args: Any) -> None:
+        crash_point("train-batch")
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         epoch = trainer.current_epoch + 1
+        record = {"epoch": float(trainer.current_epoch), "round": float(trainer.current_epoch // self.epochs_per_round)}
+        for key, name in _EPOCH_METRICS.items():
+            if key in trainer.callback_metrics:
+                record[name] = float(trainer.callback_metrics[key])
+        self.epochs = [e for e in self.epochs if e["epoch"] < trainer.current_epoch] + [record]
         if epoch % self.epochs_per_round:
+            self._write_history(trainer, pl_module)
             return
         finished_round = epoch // self.epochs_per_round - 1
         self._validate(trainer, pl_module, finished_round)
+        self._write_history(trainer, pl_module)
         if finished_round + 1 < self.rounds and self.collected_rounds == finished_round + 1:
             if self.reinit_each_round:
                 self._reinitialise(trainer, pl_module)
             self._collect(trainer, pl_module, finished_round + 1)
 
     # -- the two rollouts of a round ---------------------------------------------------
-    def _collect(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> None:
-        """Roll out pi_i, label with the expert, append one shard per rank."""
+    def _collect(
+        self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int, resumed: bool = False
+    ) -> None:
+        """Roll out pi_i, label with the expert, commit each episode as its own shard."""
         start = time.perf_counter()
+        if not resumed:  # the resume point: this round, these weights, nothing of it committed yet
+            self.collecting = round_index
+            self._save_resume_point(trainer)
         beta = self.schedule(round_index)
         rank = trainer.global_rank
+        store = self._datamodule(trainer).store
         seeds = training_seeds(self.seed, round_index, rank, self.episodes_per_round)
-        rng = np.random.default_rng([self.seed, round_index, rank])
+        committed = {s["name"] for s in store.shards() if s["rank"] == rank}
+        todo = [i for i in range(len(seeds)) if store.shard_name(round_index, rank, i) not in committed]
+        if len(todo) < len(seeds):
+            rank_zero_info(f"DAgger round {round_index}: {len(seeds) - len(todo)} episodes kept from before the crash.")
+
+        def commit(position: int, result) -> None:
+            store.append([result.record], round_index, rank, episode_index=todo[position])
+            crash_point("episode-committed")
+
         results = rollout(
             self._vector_env(),
-            seeds,
+            [seeds[i] for i in todo],
             policy=pl_module if beta < 1.0 else None,
             beta=beta,
-            rng=rng,
+            mix_seed=(self.seed, round_index, rank),
             action_set=pl_module.action_set,
             palette=self.palette,
             round_index=round_index,
             keep_frames=True,
             progress=f"round {round_index} rollouts (beta {beta:.2f})" if trainer.is_global_zero else None,
+            on_episode=commit,
         )
-        store = self._datamodule(trainer).store
-        entry = store.append([r.record for r in results], round_index, rank)
         trainer.strategy.barrier()
         self.shards = [s["name"] for s in store.shards()]
         self.collected_rounds = round_index + 1
+        self.collecting = None
         self.timings["rollout_s"] += time.perf_counter() - start
-        stats = summarise(results)
-        self._log(
-            trainer,
-            {
-                "dagger/round": round_index,
-                "dagger/beta": beta,
-                "dagger/dataset_size": len(store),
-                "dagger/collected_steps": entry["rows"],
-                "dagger/collect_return_mean": stats["return_mean"],
-                "dagger/learner_fraction": stats["learner_fraction"],
-                "dagger/expert_agreement": stats["expert_agreement"],
-            },
-        )
+        new_rows = sum(s["rows"] for s in store.shards() if s["round"] == round_index and s["rank"] == rank)
+        metrics = {
+            "dagger/round": round_index,
+            "dagger/beta": beta,
+            "dagger/dataset_size": len(store),
+            "dagger/collected_steps": new_rows,
+        }
+        if results:  # statistics of the episodes driven in this process
+            stats = summarise(results)
+            metrics["dagger/collect_return_mean"] = stats["return_mean"]
+            metrics["dagger/learner_fraction"] = stats["learner_fraction"]
+            metrics["dagger/expert_agreement"] = stats["expert_agreement"]
+        self._log(trainer, metrics)
         rank_zero_info(
-            f"DAgger round {round_index}: beta {beta:.2f}, {entry['rows']} new states "
-            f"(learner acted {stats['learner_fraction']:.0%}), aggregate {len(store)} states."
+            f"DAgger round {round_index}: beta {beta:.2f}, {new_rows} new states, aggregate {len(store)} states."
         )
 
     def _validate(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> None:
@@ -244,7 +348,6 @@ class DAggerCallback(L.Callback):
             validation_seeds(self.validation_episodes),
             policy=pl_module,
             beta=0.0,
-            rng=np.random.default_rng(0),
             video_episodes=1 if self.log_video else 0,
             progress=f"round {round_index} validation" if trainer.is_global_zero else None,
         )
@@ -262,6 +365,7 @@ class DAggerCallback(L.Callback):
             "dagger/lap_rate": stats["lap_rate"],
             "dagger/expert_agreement_val": stats["expert_agreement"],
             "dagger/best_return": self.best_return,
+            "dagger/dataset_size": len(self._datamodule(trainer).store),
         }
         self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
         self._log(trainer, record)

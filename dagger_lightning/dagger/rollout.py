@@ -1,10 +1,14 @@
 """Rollouts of the beta-mixed policy pi = beta * expert + (1 - beta) * learner.
 
-Each step a Bernoulli(beta) draw per env decides who acts; the expert labels
-every visited state either way. Envs run in worker processes (gymnasium's
-``AsyncVectorEnv``) when ``num_envs > 1``; the expert is computed in the worker,
-next to the simulator state it reads (``ExpertLabels``), and the learner's
-forward pass runs batched in the main process.
+Each step a Bernoulli(beta) draw decides who acts; the expert labels every
+visited state either way. The draws of an episode come from its own generator,
+seeded by ``(mix_seed, env seed)``, so an episode is the same whichever env slot
+drives it and whichever other episodes run beside it (a resumed round collects
+only its missing episodes and gets exactly the ones a run without the crash would).
+Envs run in worker processes (gymnasium's ``AsyncVectorEnv``) when
+``num_envs > 1``; the expert is computed in the worker, next to the simulator
+state it reads (``ExpertLabels``), and the learner's forward pass runs batched
+in the main process.
 
 A policy is anything with ``act(frames) -> actions`` (uint8 ``[B, 96, 96, 3]`` ->
 float32 ``[B, 3]``) and an ``action_set``; nothing here knows the models.
@@ -119,7 +123,7 @@ def rollout(
     *,
     policy: Policy | None,
     beta: float,
-    rng: np.random.Generator,
+    mix_seed: int | Sequence[int] = 0,
     action_set: ActionSet | None = None,
     palette: str = "normal",
     round_index: int = 0,
@@ -127,6 +131,7 @@ def rollout(
     video_episodes: int = 0,
     progress: str | None = None,
     expert_transform: Callable[[np.ndarray], np.ndarray] | None = None,
+    on_episode: Callable[[int, EpisodeResult], None] | None = None,
 ) -> list[EpisodeResult]:
     """Drive one episode per seed with the beta-mixed policy; results in seed order.
 
@@ -135,7 +140,7 @@ def rollout(
         seeds: env seed of each episode.
         policy: the learner (``None`` only with ``beta == 1``).
         beta: probability that the expert acts at a step.
-        rng: the generator of the per-step Bernoulli draws.
+        mix_seed: seeds the per-step Bernoulli draws, with each episode's env seed.
         action_set: labels stored with frames (default: the policy's).
         palette: recorded with the frames.
         round_index: recorded with the frames.
@@ -144,16 +149,24 @@ def rollout(
         progress: a tqdm description, or None for no bar.
         expert_transform: applied to the expert's actions before they are executed
             (the quantised expert); labels stay the expert's own.
+        on_episode: called as ``on_episode(index, result)`` the moment episode
+            ``seeds[index]`` ends (the DAgger callback commits it there); the
+            result's ``record`` is dropped afterwards, so memory holds only the
+            episodes still being driven.
     """
     if not 0.0 <= beta <= 1.0:
         raise ValueError(f"beta must be in [0, 1], got {beta}.")
     if policy is None and beta < 1.0:
         raise ValueError("A learner policy is needed when beta < 1.")
     action_set = action_set or (policy.action_set if policy is not None else ActionSet())
+    if not seeds:
+        return []
     n = envs.num_envs
     queue = list(enumerate(seeds))
     results: dict[int, EpisodeResult] = {}
     slot_episode: list[int | None] = [None] * n
+    slot_rng: list[np.random.Generator | None] = [None] * n
+    base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
     buffers: list[dict[str, list]] = [dict() for _ in range(n)]
     bar = tqdm(
         total=len(seeds),
@@ -172,6 +185,7 @@ def rollout(
                 slot_episode[slot] = index
                 seed_list[slot] = int(seed)
                 results[index] = EpisodeResult(int(seed), 0.0, 0, False)
+                slot_rng[slot] = np.random.default_rng([*base, int(seed)])
                 buffers[slot] = {"frames": [], "expert": [], "learner": [], "video": []}
                 mask[slot] = True
             else:
@@ -187,7 +201,7 @@ def rollout(
         learner_actions = None
         if policy is not None and beta < 1.0:
             learner_actions = policy.act(obs)
-        expert_acts = rng.random(n) < beta
+        expert_acts = np.array([g.random() < beta if g is not None else True for g in slot_rng])
         actions = expert_actions.copy() if expert_transform is None else expert_transform(expert_actions)
         if learner_actions is not None:
             chosen = learner_actions.copy()
@@ -239,8 +253,12 @@ def rollout(
                 if buf.get("video"):
                     result.video = np.stack(buf["video"])
                 buffers[slot] = {}
+                slot_rng[slot] = None
                 finished.append(slot)
                 bar.update(1)
+                if on_episode is not None:
+                    on_episode(slot_episode[slot], result)
+                    result.record = None
         if finished:
             new_obs, new_info = start(finished)
             if new_obs is not None:

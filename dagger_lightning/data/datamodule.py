@@ -18,7 +18,7 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import DataLoader, Dataset, Sampler
 
 from dagger_lightning.data.store import AggregateStore
 
@@ -81,6 +81,30 @@ class AggregateDataset(Dataset):
         }
 
 
+class EpochShuffleSampler(Sampler[int]):
+    """A random permutation drawn from ``(seed, epoch)`` alone.
+
+    ``torch``'s ``RandomSampler`` draws its permutation from the global RNG, whose
+    state after a resume is not the state an uninterrupted run had; this one
+    gives epoch ``e`` the same order either way. Lightning calls ``set_epoch``
+    before every epoch.
+    """
+
+    def __init__(self, size: int, seed: int) -> None:
+        self.size = size
+        self.seed = seed
+        self.epoch = 0
+
+    def set_epoch(self, epoch: int) -> None:
+        self.epoch = epoch
+
+    def __len__(self) -> int:
+        return self.size
+
+    def __iter__(self):
+        return iter(np.random.default_rng([self.seed, self.epoch]).permutation(self.size).tolist())
+
+
 class AggregatedDataModule(L.LightningDataModule):
     """The DAgger aggregate as a LightningDataModule.
 
@@ -89,6 +113,8 @@ class AggregatedDataModule(L.LightningDataModule):
         batch_size: samples per batch.
         num_workers: DataLoader worker processes (0 loads in the main process).
         val_every: every ``val_every``-th episode is held out for validation (>= 2).
+        seed: seed of the training order (epoch e's shuffle depends on it and e only);
+            default: the ``seed_everything`` seed.
     """
 
     def __init__(
@@ -97,6 +123,7 @@ class AggregatedDataModule(L.LightningDataModule):
         batch_size: int = 64,
         num_workers: int = 0,
         val_every: int = 10,
+        seed: int | None = None,
     ) -> None:
         super().__init__()
         if batch_size < 1:
@@ -109,6 +136,7 @@ class AggregatedDataModule(L.LightningDataModule):
         self.batch_size = batch_size
         self.num_workers = num_workers
         self.val_every = val_every
+        self.seed = seed
         self.store: AggregateStore | None = None
 
     def setup(self, stage: str | None = None) -> None:
@@ -138,10 +166,11 @@ class AggregatedDataModule(L.LightningDataModule):
         return len(module.action_set.head_sizes) if module is not None else 2
 
     def _loader(self, rows: np.ndarray, arrays, shuffle: bool) -> DataLoader:
+        seed = self.seed if self.seed is not None else int(os.environ.get("PL_GLOBAL_SEED", 0))
         return DataLoader(
             AggregateDataset(arrays, rows, self._heads()),
             batch_size=self.batch_size,
-            shuffle=shuffle,
+            sampler=EpochShuffleSampler(len(rows), seed) if shuffle else None,
             num_workers=self.num_workers,
             persistent_workers=False,
             drop_last=False,

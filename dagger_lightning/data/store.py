@@ -5,15 +5,18 @@ Layout of a store folder::
     data/
       manifest-rank00.json        the shards rank 0 has committed (one file per rank,
                                   so DDP ranks never write the same file)
-      r000-k00-s0000.frames.npy   uint8 [N, 96, 96, 3], read memory-mapped
-      r000-k00-s0000.meta.npy     structured [N] (``META_DTYPE``), no Python objects
+      r000-k00-e0000.frames.npy   uint8 [N, 96, 96, 3] of round 0, rank 0, episode 0
+      r000-k00-e0000.meta.npy     structured [N] (``META_DTYPE``), no Python objects
 
 A shard becomes part of D only when its manifest entry is committed, after both
 files are complete: each file is written to a temporary name, flushed to disk and
 renamed, then the manifest is rewritten the same way. A crash at any moment
 leaves either the old manifest or the new one; files no manifest names are
 ignored and swept. Every file's SHA-256 is in the manifest and is checked before
-the data is used.
+the data is used. The DAgger callback commits every episode as its own shard the
+moment it ends, so a kill loses at most the episodes still being driven; a
+shard's name is its (round, rank, episode index), so an episode collected again
+after a crash can never be stored twice.
 """
 
 from __future__ import annotations
@@ -28,6 +31,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from dagger_lightning.faults import crash_point
 
 MANIFEST_VERSION = 1
 META_DTYPE = np.dtype(
@@ -132,6 +137,7 @@ def atomic_write_bytes(path: Path, write) -> None:
             write(f)
             f.flush()
             os.fsync(f.fileno())
+        crash_point("file-write")
         os.replace(tmp, path)
         _fsync_dir(path.parent)
     except BaseException:
@@ -207,12 +213,30 @@ class AggregateStore:
         return sum(s["episodes"] for s in self.shards())
 
     # -- writing -----------------------------------------------------------------
-    def append(self, episodes: list[EpisodeRecord], round_index: int, rank: int = 0) -> dict[str, Any] | None:
-        """Write ``episodes`` as one shard and commit it; returns the manifest entry."""
+    @staticmethod
+    def shard_name(round_index: int, rank: int, episode_index: int) -> str:
+        """The name of the shard that starts with a round's ``episode_index``-th episode."""
+        return f"r{round_index:03d}-k{rank:02d}-e{episode_index:04d}"
+
+    def append(
+        self, episodes: list[EpisodeRecord], round_index: int, rank: int = 0, episode_index: int = 0
+    ) -> dict[str, Any] | None:
+        """Write ``episodes`` as one shard and commit it; returns the manifest entry.
+
+        Args:
+            episodes: the shard's episodes, in order.
+            round_index: the DAgger round that collected them.
+            rank: the writing process's rank (its own manifest).
+            episode_index: index of the first episode within its round and rank;
+                with the round and rank it names the shard, so a second commit of
+                the same episode is refused.
+        """
         if not episodes:
             return None
         mine = [s for s in self.shards() if s["rank"] == rank]
-        name = f"r{round_index:03d}-k{rank:02d}-s{len(mine):04d}"
+        name = self.shard_name(round_index, rank, episode_index)
+        if any(s["name"] == name for s in mine):
+            raise ValueError(f"Shard {name!r} is already committed in {str(self.root)!r}; an episode is stored once.")
         total = sum(len(e) for e in episodes)
         meta = np.zeros(total, dtype=META_DTYPE)
         offset = 0
@@ -242,6 +266,7 @@ class AggregateStore:
             "rank": rank,
             "rows": total,
             "episodes": len(episodes),
+            "seeds": [int(e.seed) for e in episodes],
             "files": files,
         }
         self._write_manifest(rank, [*mine, entry])

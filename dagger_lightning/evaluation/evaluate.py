@@ -92,7 +92,7 @@ def evaluate(
             seeds,
             policy=learner,
             beta=0.0 if learner is not None else 1.0,
-            rng=np.random.default_rng(seed),
+            mix_seed=seed,
             palette=palette,
             video_episodes=episodes if (video_dir or attention_dir) else 0,
             progress=f"evaluate {name} on {palette}" if progress else None,

@@ -14,6 +14,7 @@ Train one from the command line::
 from __future__ import annotations
 
 import importlib
+import inspect
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -231,8 +232,8 @@ class PolicyModule(L.LightningModule):
         checkpoint["action_set"] = asdict(self.action_set)
 
 
-def load_policy(path: str | Path, map_location: str = "cpu") -> PolicyModule:
-    """Rebuild a policy from a checkpoint alone (weights-only load, no config needed).
+def read_checkpoint(path: str | Path, map_location: str = "cpu") -> dict[str, Any]:
+    """A dagger_lightning checkpoint's contents, loaded weights-only (nothing is unpickled).
 
     Raises:
         FileNotFoundError: the file does not exist.
@@ -253,9 +254,55 @@ def load_policy(path: str | Path, map_location: str = "cpu") -> PolicyModule:
             f"Checkpoint {str(path)!r} was not written by dagger_lightning (no policy class inside); "
             "pass a .ckpt written by `dagger_lightning fit`."
         )
-    module_name, _, class_name = checkpoint["policy_class"].rpartition(".")
-    if not module_name.startswith("dagger_lightning."):
+    if not checkpoint["policy_class"].startswith("dagger_lightning."):
         raise ValueError(f"Checkpoint {str(path)!r} names a foreign class {checkpoint['policy_class']!r}.")
+    return checkpoint
+
+
+# Constructor arguments that define the action set: a checkpoint only resumes a run that agrees on them.
+ACTION_ARGUMENTS = ("action_mode", "steering_buckets", "steer_limit", "gas", "brake")
+
+
+def check_checkpoint_matches(path: str | Path, class_path: str, init_args: dict[str, Any]) -> dict[str, Any]:
+    """Refuse a checkpoint of another architecture or action set than the run configures.
+
+    Args:
+        path: the checkpoint.
+        class_path: the configured policy class (``module.Class`` or a bare class name).
+        init_args: the configured constructor arguments (missing ones take the defaults).
+
+    Returns:
+        The checkpoint's contents.
+    """
+    checkpoint = read_checkpoint(path)
+    theirs = checkpoint["policy_class"].rpartition(".")[2]
+    mine = class_path.rpartition(".")[2]
+    if theirs != mine:
+        raise ValueError(
+            f"Checkpoint {str(path)!r} holds {theirs} weights, but this run configures {mine}; "
+            f"pass --model {theirs} (and the settings of the run that wrote it)."
+        )
+    defaults = {k: v.default for k, v in inspect.signature(PolicyModule.__init__).parameters.items()}
+    hparams = checkpoint.get("hyper_parameters", {})
+    for name in ACTION_ARGUMENTS:
+        wanted, stored = init_args.get(name, defaults[name]), hparams.get(name, defaults[name])
+        if wanted != stored:
+            raise ValueError(
+                f"Checkpoint {str(path)!r} was trained with --model.{name} {stored}, but this run configures "
+                f"{wanted}; a checkpoint resumes only a run with the same action set."
+            )
+    return checkpoint
+
+
+def load_policy(path: str | Path, map_location: str = "cpu") -> PolicyModule:
+    """Rebuild a policy from a checkpoint alone (weights-only load, no config needed).
+
+    Raises:
+        FileNotFoundError: the file does not exist.
+        ValueError: the file is not a dagger_lightning policy checkpoint.
+    """
+    checkpoint = read_checkpoint(path, map_location)
+    module_name, _, class_name = checkpoint["policy_class"].rpartition(".")
     cls = getattr(importlib.import_module(module_name), class_name)
     # LightningCLI records the class as ``_class_path``; the rest are constructor arguments.
     hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}

@@ -8,7 +8,7 @@ TORCH := torch==2.13.0
 export SDL_VIDEODRIVER := dummy
 export WANDB_MODE ?= offline
 
-.PHONY: install run test test-slow lint format bench clean
+.PHONY: install run test test-slow lint format bench paper paper-quick clean
 
 install: $(STAMP)
 
@@ -38,10 +38,17 @@ format: install
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
+# One table from one run; `make bench BENCH_FLAGS="--quickstart --compile"` adds the slow figures.
 bench: install
-	$(PY) bench/envs.py
-	$(PY) bench/models.py
-	$(PY) bench/rollouts.py
+	$(PY) bench/all.py $(BENCH_FLAGS)
+
+# The paper's experiments and report: `make paper` is the paper's protocol (a GPU),
+# `make paper-quick` the scaled one (~1 h on 2 CPU cores).
+paper: install
+	$(PY) -m dagger_lightning sweep --output runs/paper
+
+paper-quick: install
+	$(PY) -m dagger_lightning sweep --quick --output runs/paper-quick
 
 clean:
 	rm -rf runs .pytest_cache

@@ -51,28 +51,32 @@ def expert_us_per_action(steps: int = 2000) -> float:
     return total / steps * 1e6
 
 
+def measure(steps: int = 600, pairs: int = 5) -> list[tuple[str, str]]:
+    """Rows of (measurement, value)."""
+    # Alternate the two renderers in short segments so drift in the machine's speed
+    # (this VM's varies by +-20% over a minute) hits both alike; report medians.
+    timed = [
+        (steps_per_second("gymnasium", steps, seed=s), steps_per_second("fast", steps, seed=s)) for s in range(pairs)
+    ]
+    gym_sps = float(np.median([g for g, _ in timed]))
+    fast_sps = float(np.median([f for _, f in timed]))
+    ratio = float(np.median([f / g for g, f in timed]))
+    physics = steps_per_second("fast", steps, render=False)
+    return [
+        ("env steps/s, gymnasium renderer (one core)", f"{gym_sps:.0f}"),
+        ("env steps/s, fast renderer (one core)", f"{fast_sps:.0f}"),
+        (f"ratio fast / gymnasium (median of {pairs} alternating pairs)", f"{ratio:.2f}x"),
+        ("env steps/s, no observation rendering", f"{physics:.0f}"),
+        ("expert us per action", f"{expert_us_per_action():.0f}"),
+    ]
+
+
 def main() -> list[tuple[str, str]]:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=600, help="steps per timed segment")
     parser.add_argument("--pairs", type=int, default=5, help="alternating gymnasium/fast segments")
     args = parser.parse_args()
-    # Alternate the two renderers in short segments so drift in the machine's speed
-    # (this VM's varies by +-20% over a minute) hits both alike; report medians.
-    pairs = [
-        (steps_per_second("gymnasium", args.steps, seed=s), steps_per_second("fast", args.steps, seed=s))
-        for s in range(args.pairs)
-    ]
-    gym_sps = float(np.median([g for g, _ in pairs]))
-    fast_sps = float(np.median([f for _, f in pairs]))
-    ratio = float(np.median([f / g for g, f in pairs]))
-    physics = steps_per_second("fast", args.steps, render=False)
-    rows = [
-        ("env steps/s, gymnasium renderer", f"{gym_sps:.0f}"),
-        ("env steps/s, fast renderer", f"{fast_sps:.0f}"),
-        ("ratio fast / gymnasium (median of pairs)", f"{ratio:.2f}x"),
-        ("env steps/s, no observation rendering", f"{physics:.0f}"),
-        ("expert us per action", f"{expert_us_per_action():.0f}"),
-    ]
+    rows = measure(args.steps, args.pairs)
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
         print(f"{key:<{width}}  {value}")

@@ -1,13 +1,16 @@
 """Per architecture, in one run: parameters, training samples/s (batch 64), and
 inference ms per frame at batch 1 and 32, plus each one's cost relative to the
-feed-forward CNN. Run by ``make bench``.
+feed-forward CNN; then training samples/s with the speed options (channels-last,
+bf16 autocast as ``--trainer.precision bf16-mixed`` uses it, ``torch.compile``),
+measured side by side. Part of ``make bench`` (bench/all.py).
 
-    python bench/models.py [--threads 2] [--repeats 20]
+    python bench/models.py [--threads 2] [--repeats 20] [--compile]
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 import warnings
 
@@ -61,6 +64,34 @@ def measure(name: str, repeats: int) -> dict[str, float]:
     }
 
 
+VARIANTS = ("fp32", "channels_last", "bf16")
+
+
+def train_samples_per_second(name: str, variant: str, repeats: int) -> float:
+    """Training samples/s (batch 64) of one architecture under one speed option."""
+    torch.manual_seed(0)
+    policy = ARCHITECTURES[name](channels_last=variant == "channels_last", compile=variant == "compile")
+    optimiser = policy.configure_optimizers()
+    batch = _batch(policy, 64)
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16) if variant == "bf16" else contextlib.nullcontext()
+
+    def step() -> None:
+        policy.train()
+        optimiser.zero_grad()
+        with autocast:
+            loss = policy.model_step(batch, "train")
+        loss.backward()
+        optimiser.step()
+
+    if variant == "compile":
+        step()  # the compile itself is not what is measured
+    return 64 / _timed(step, repeats)
+
+
+def measure_variants(repeats: int, variants: tuple[str, ...]) -> dict[str, dict[str, float]]:
+    return {name: {v: train_samples_per_second(name, v, repeats) for v in variants} for name in ARCHITECTURES}
+
+
 def train_step_n(policy, optimiser, n: int) -> None:
     batch = _batch(policy, n)
     policy.train()
@@ -69,13 +100,18 @@ def train_step_n(policy, optimiser, n: int) -> None:
     optimiser.step()
 
 
+def quiet() -> None:
+    warnings.filterwarnings("ignore", message=".*self.trainer.*")  # model_step's self.log outside a Trainer
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--repeats", type=int, default=20)
+    parser.add_argument("--compile", action="store_true", help="also time torch.compile (~30 s of compiling each)")
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
-    warnings.filterwarnings("ignore", message=".*self.trainer.*")  # model_step's self.log outside a Trainer
+    quiet()
     results = {name: measure(name, args.repeats) for name in ARCHITECTURES}
     base = results["feedforward"]
     print(f"torch {torch.__version__}, {args.threads} threads, input 48x48 (PilotNet 96x96)")
@@ -91,6 +127,12 @@ def main() -> None:
             f"{r['act32_ms']:>17.3f} {r['act32_batch_ms'] / base['act32_batch_ms']:>13.2f}x "
             f"{r['train32_ms'] / base['train32_ms']:>15.2f}x"
         )
+    variants = VARIANTS + (("compile",) if args.compile else ())
+    speed = measure_variants(args.repeats, variants)
+    print("\ntraining samples/s (batch 64) by option, relative to fp32 in brackets")
+    print(f"{'architecture':<20}" + "".join(f"{v:>20}" for v in variants))
+    for name, row in speed.items():
+        print(f"{name:<20}" + "".join(f"{row[v]:>12.0f} ({row[v] / row['fp32']:.2f}x)" for v in variants))
 
 
 if __name__ == "__main__":

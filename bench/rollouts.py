@@ -34,16 +34,20 @@ def steps_per_second(name: str, num_envs: int, steps: int, episodes: int) -> flo
     return sum(r.length for r in results) / elapsed
 
 
+def measure(steps: int = 400, episodes: int = 2) -> dict[str, tuple[float, float]]:
+    """Steps/s at num_envs 1 and 2 per architecture."""
+    torch.set_num_threads(1)  # the env workers need the other core
+    return {name: (steps_per_second(name, 1, steps, episodes), steps_per_second(name, 2, steps, episodes))
+            for name in ARCHITECTURES}  # fmt: skip
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=400, help="step cap per episode")
     parser.add_argument("--episodes", type=int, default=2, help="episodes per measurement")
     args = parser.parse_args()
-    torch.set_num_threads(1)  # the env workers need the other core
     print(f"{'architecture':<20} {'steps/s num_envs=1':>19} {'steps/s num_envs=2':>19} {'scaling':>8}")
-    for name in ARCHITECTURES:
-        one = steps_per_second(name, 1, args.steps, args.episodes)
-        two = steps_per_second(name, 2, args.steps, args.episodes)
+    for name, (one, two) in measure(args.steps, args.episodes).items():
         print(f"{name:<20} {one:>19.0f} {two:>19.0f} {two / one:>7.2f}x")
 
 

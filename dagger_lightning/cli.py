@@ -2,7 +2,9 @@
 
 ``fit`` and friends are LightningCLI: every constructor argument of the model,
 the datamodule, the trainer and the DAgger callback (``--dagger.*``) is a flag
-and a config key. ``evaluate`` measures the expert or a checkpoint.
+and a config key. ``evaluate`` measures the expert or a checkpoint, ``report``
+writes the paper's tables and graphs from runs, ``sweep`` runs the paper's
+experiments and the report.
 
     python -m dagger_lightning fit --config configs/quickstart.yaml --dagger.rounds 5
     python -m dagger_lightning evaluate --ckpt_path runs/quickstart/checkpoints/best.ckpt
@@ -24,7 +26,11 @@ from dagger_lightning.dagger.callback import CHECKPOINT_DIRNAME, DAggerCallback
 from dagger_lightning.data import AggregatedDataModule
 from dagger_lightning.models import ARCHITECTURES, PolicyModule, check_checkpoint_matches
 
-EXTRA_COMMANDS = {"evaluate": "measure the expert or a checkpoint on test seeds"}
+EXTRA_COMMANDS = {
+    "evaluate": "measure the expert or a checkpoint on test seeds",
+    "report": "the paper's tables and graphs from finished runs",
+    "sweep": "the paper's experiments (4 architectures x regularisation, DAgger vs BC), then the report",
+}
 
 
 class DaggerCLI(LightningCLI):
@@ -112,10 +118,8 @@ def main(argv: list[str] | None = None) -> None:
     from_command_line = argv is None
     argv = sys.argv[1:] if argv is None else argv
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
-    if argv and argv[0] == "evaluate":
-        from dagger_lightning.evaluation.evaluate import main as evaluate_main
-
-        sys.exit(evaluate_main(argv[1:]))
+    if argv and argv[0] in EXTRA_COMMANDS:
+        sys.exit(_extra_command(argv[0])(argv[1:]))
     if not argv or argv[0] in ("-h", "--help"):
         print("Extra subcommands: " + "; ".join(f"{k}: {v}" for k, v in EXTRA_COMMANDS.items()))
     try:
@@ -130,6 +134,17 @@ def main(argv: list[str] | None = None) -> None:
             raise
         print(f"error: {error}", file=sys.stderr)
         sys.exit(2)
+
+
+def _extra_command(name: str):
+    """The ``main`` of a non-Lightning subcommand, imported only when used."""
+    if name == "evaluate":
+        from dagger_lightning.evaluation.evaluate import main
+    elif name == "report":
+        from dagger_lightning.report import main
+    else:
+        from dagger_lightning.sweep import main
+    return main
 
 
 def _run_lightning_cli(argv: list[str] | None) -> None:

@@ -64,3 +64,9 @@ def test_video_and_attention_pictures(tmp_path):
     assert result["episodes"][0]["length"] == 30
     assert (tmp_path / "videos" / "normal_seed1000.mp4").stat().st_size > 1000
     assert (tmp_path / "attention" / "normal_seed1000.png").read_bytes()[:4] == b"\x89PNG"
+
+
+def test_fewer_episodes_than_envs(tmp_path):
+    # An env of the vector env that gets no episode must still be reset before the others step.
+    result = evaluate(policy="expert", episodes=1, num_envs=2, max_episode_steps=40, progress=False)
+    assert [e["length"] for e in result["episodes"]] == [40]

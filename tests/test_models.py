@@ -140,3 +140,23 @@ def test_nan_loss_stops_training_with_a_clear_message():
         policy.head[-1].weight.fill_(float("nan"))
     with pytest.raises(FloatingPointError, match="Training loss became nan .* last checkpoint is kept"):
         policy.training_step(_batch(policy, 8), 0)
+
+
+class _Payload:
+    """Unpickling this would run code: a weights-only load must refuse it."""
+
+    def __reduce__(self):
+        return (print, ("unpickled!",))
+
+
+def test_checkpoint_with_pickled_objects_is_refused_without_running_them(tmp_path, capsys):
+    path = tmp_path / "pickled.ckpt"
+    torch.save({"policy_class": "dagger_lightning.models.FeedForwardPolicy", "payload": _Payload()}, path)
+    with pytest.raises(ValueError, match="cannot be read as a PyTorch checkpoint"):
+        load_policy(path)
+    assert "unpickled!" not in capsys.readouterr().out
+    from dagger_lightning.checkpoint_io import AtomicCheckpointIO
+
+    with pytest.raises(Exception, match="Weights only load failed"):  # what `fit --ckpt_path` uses
+        AtomicCheckpointIO().load_checkpoint(path)
+    assert "unpickled!" not in capsys.readouterr().out

@@ -176,8 +176,10 @@ def rollout(
         disable=progress is None,
     )
 
-    def start(slots: list[int]) -> tuple[np.ndarray, dict]:
-        mask = np.zeros(n, dtype=bool)
+    def start(slots: list[int], first: bool = False) -> tuple[np.ndarray, dict]:
+        # The first call resets every env, even those without an episode (fewer seeds
+        # than envs): an env that was never reset refuses to step.
+        mask = np.full(n, first)
         seed_list: list[int | None] = [None] * n
         for slot in slots:
             if queue:
@@ -194,7 +196,7 @@ def rollout(
             return None, None
         return envs.reset(seed=seed_list, options={"reset_mask": mask})
 
-    obs, info = start(list(range(n)))
+    obs, info = start(list(range(n)), first=True)
     expert_actions = info["expert_action"].astype(np.float32)
     while any(e is not None for e in slot_episode):
         active = np.array([e is not None for e in slot_episode])

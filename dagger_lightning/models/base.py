@@ -57,6 +57,11 @@ class PolicyModule(L.LightningModule):
             hard-steering classes count more).
         jitter: strength of batch-wise colour and brightness jitter in training
             (0 disables it); 0.2 shifts brightness by up to +-20%.
+        channels_last: keep conv weights and inputs in channels-last memory
+            format (often faster on GPUs with tensor cores; see bench/models.py
+            for this machine). bf16 is the Trainer's ``--trainer.precision bf16-mixed``.
+        compile: ``torch.compile`` the forward pass; the first batches pay the
+            compile time (tens of seconds), so it pays off only on long runs.
     """
 
     def __init__(
@@ -74,6 +79,8 @@ class PolicyModule(L.LightningModule):
         init: str = "xavier",
         class_weighting: str = "none",
         jitter: float = 0.0,
+        channels_last: bool = False,
+        compile: bool = False,
     ) -> None:
         super().__init__()
         if not 0.0 <= dropout < 1.0:
@@ -117,6 +124,9 @@ class PolicyModule(L.LightningModule):
         for i, k in enumerate(self.action_set.head_sizes):
             self.register_buffer(f"class_counts_{i}", torch.ones(k), persistent=True)
         self._init_weights()
+        if self.hparams.channels_last:
+            self.to(memory_format=torch.channels_last)
+        self._compiled_forward = None
 
     @property
     def output_size(self) -> int:
@@ -140,7 +150,10 @@ class PolicyModule(L.LightningModule):
         size = self.hparams.input_size
         if frames.shape[-1] != size:
             frames = F.interpolate(frames, size=(size, size), mode="area")
-        return (frames - 0.5) / 0.25
+        frames = (frames - 0.5) / 0.25
+        if self.hparams.channels_last:
+            frames = frames.contiguous(memory_format=torch.channels_last)
+        return frames
 
     def features(self, x: torch.Tensor) -> torch.Tensor:
         """Preprocessed input -> flat feature vector; subclasses may override."""
@@ -148,6 +161,13 @@ class PolicyModule(L.LightningModule):
 
     def forward(self, frames: torch.Tensor) -> list[torch.Tensor]:
         """Frames -> one logit tensor per head."""
+        if self.hparams.compile:
+            if self._compiled_forward is None:  # compiled on first use, not pickled into checkpoints
+                self._compiled_forward = torch.compile(self._logits)
+            return self._compiled_forward(frames)
+        return self._logits(frames)
+
+    def _logits(self, frames: torch.Tensor) -> list[torch.Tensor]:
         out = self.head(self.features(self.preprocess(frames)))
         return list(torch.split(out, list(self.action_set.head_sizes), dim=1))
 

@@ -1,0 +1,55 @@
+"""`make bench`: every figure in one table from one run.
+
+Env steps/s gymnasium vs ours and the ratio, expert us per action, rollout
+steps/s per architecture at num_envs 1 and 2, training samples/s per
+architecture (fp32, channels-last, bf16 autocast; `--compile` adds
+torch.compile), and with `--quickstart` the README main job's wall time (~15 min).
+
+    python bench/all.py [--quickstart] [--compile]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+
+import torch
+
+os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+
+import envs  # noqa: E402  (bench/ is the script's folder)
+import models  # noqa: E402
+import quickstart  # noqa: E402
+import rollouts  # noqa: E402
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--quickstart", action="store_true", help="also time the quickstart fit (~15 min)")
+    parser.add_argument("--compile", action="store_true", help="also time torch.compile training")
+    parser.add_argument("--repeats", type=int, default=20, help="training steps timed per figure")
+    args = parser.parse_args()
+    rows = envs.measure()
+    for name, (one, two) in rollouts.measure().items():
+        rows.append((f"rollout steps/s {name}, num_envs 1 / 2", f"{one:.0f} / {two:.0f} ({two / one:.2f}x)"))
+    torch.set_num_threads(os.cpu_count() or 1)
+    models.quiet()
+    variants = models.VARIANTS + (("compile",) if args.compile else ())
+    for name, speeds in models.measure_variants(args.repeats, variants).items():
+        cells = [
+            f"{speeds[v]:.0f}" + ("" if v == "fp32" else f" ({speeds[v] / speeds['fp32']:.2f}x)") for v in variants
+        ]
+        rows.append((f"train samples/s {name}, {' / '.join(variants)}", " / ".join(cells)))
+    if args.quickstart:
+        rows += quickstart.measure()
+    print(f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}\n")
+    width = max(len(k) for k, _ in rows)
+    print(f"| {'measurement':<{width}} | value |")
+    print(f"|{'-' * (width + 2)}|-------|")
+    for key, value in rows:
+        print(f"| {key:<{width}} | {value} |")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,389 @@
+"""``python -m dagger_lightning report RUN_DIR... --output DIR``: the paper's tables and graphs.
+
+Reads what ``fit`` leaves in each run folder (``history.json``: per-epoch loss
+and accuracy, per-round validation return) and what ``evaluate --palette all``
+wrote there (``evaluation.json``), and writes ``DIR/report.md`` with
+
+- Table 1: validation loss and accuracy per architecture, with no regularisation,
+  with weight decay and with dropout (final epoch);
+- Table 2: loss and accuracy over DAgger rounds with weight decay (L2);
+- Table 3: mean +- std return per architecture on every palette, with episode
+  counts and seeds;
+
+and PNG graphs beside it: loss and accuracy vs epoch, return vs DAgger round,
+DAgger vs behaviour cloning at equal labels, return per palette. A folder that
+holds run folders (a sweep's output) stands for all of them. Where several runs
+share an architecture and setting (seeds), cells are mean +- std over the runs.
+A table whose runs are missing says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from collections import defaultdict
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from dagger_lightning.dagger.callback import HISTORY_FILE, HISTORY_VERSION
+from dagger_lightning.envs import PALETTE_NAMES
+
+EVALUATION_FILE = "evaluation.json"
+ARCHITECTURE_ORDER = {
+    "FeedForwardPolicy": "feedforward",
+    "RecurrentPolicy": "recurrent",
+    "AttentionPolicy": "attention",
+    "RecurrentAttentionPolicy": "recurrent_attention",
+    "PilotNetPolicy": "pilotnet",
+}
+REGULARISATION_ORDER = ("none", "weight decay", "dropout", "weight decay + dropout")
+
+
+class ReportError(ValueError):
+    """A run folder is missing or is not a dagger_lightning run."""
+
+
+@dataclass
+class RunData:
+    """One finished (or partly finished) run, as the report reads it.
+
+    Attributes:
+        folder: the run folder.
+        architecture: short architecture name (``feedforward``, ...).
+        regularisation: ``none``, ``weight decay``, ``dropout`` or both.
+        method: ``DAgger`` or ``BC`` (beta = 1 in every round).
+        history: the run's ``history.json``.
+        evaluation: its ``evaluation.json`` (``--palette all``), if any.
+    """
+
+    folder: Path
+    architecture: str
+    regularisation: str
+    method: str
+    history: dict[str, Any]
+    evaluation: dict[str, Any] | None
+
+    @property
+    def label(self) -> str:
+        suffix = "" if self.method == "DAgger" else f", {self.method}"
+        return f"{self.architecture} ({self.regularisation}{suffix})"
+
+
+def _classify(history: dict[str, Any]) -> tuple[str, str, str]:
+    architecture = ARCHITECTURE_ORDER.get(history["model"], history["model"])
+    hparams = history.get("hparams", {})
+    parts = []
+    if hparams.get("weight_decay", 0.0) > 0:
+        parts.append("weight decay")
+    if hparams.get("dropout", 0.0) > 0:
+        parts.append("dropout")
+    dagger = history.get("dagger", {})
+    bc = dagger.get("beta") == "constant" and dagger.get("beta_value") == 1.0
+    return architecture, " + ".join(parts) or "none", "BC" if bc else "DAgger"
+
+
+def load_run(folder: Path) -> RunData:
+    """Read one run folder; ``ReportError`` if it is not one."""
+    path = folder / HISTORY_FILE
+    try:
+        history = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as error:
+        raise ReportError(f"Run folder {str(folder)!r} has an unreadable {HISTORY_FILE} ({error}).") from error
+    if history.get("version") != HISTORY_VERSION or "model" not in history:
+        raise ReportError(f"{str(path)!r} is not a dagger_lightning history (version {HISTORY_VERSION}).")
+    evaluation = None
+    if (folder / EVALUATION_FILE).is_file():
+        evaluation = json.loads((folder / EVALUATION_FILE).read_text())
+    return RunData(folder, *_classify(history), history, evaluation)
+
+
+def collect_runs(paths: list[Path]) -> list[RunData]:
+    """The runs named by ``paths``: run folders, or folders holding run folders."""
+    runs = []
+    for path in paths:
+        if not path.is_dir():
+            raise ReportError(f"Run folder {str(path)!r} does not exist; pass folders written by `fit` or `sweep`.")
+        if (path / HISTORY_FILE).is_file():
+            runs.append(load_run(path))
+            continue
+        children = sorted(p for p in path.iterdir() if (p / HISTORY_FILE).is_file())
+        if not children:
+            raise ReportError(
+                f"{str(path)!r} is not a dagger_lightning run folder (no {HISTORY_FILE} in it or its "
+                "sub-folders); pass folders written by `fit` or `sweep`."
+            )
+        runs.extend(load_run(child) for child in children)
+    return runs
+
+
+# -- formatting ----------------------------------------------------------------------
+def _cell(values: list[float], percent: bool = False, digits: int = 3) -> str:
+    values = [v for v in values if v is not None and np.isfinite(v)]
+    if not values:
+        return "—"
+    scale, unit, digits = (100.0, "%", 1) if percent else (1.0, "", digits)
+    mean = np.mean(values) * scale
+    if len(values) == 1:
+        return f"{mean:.{digits}f}{unit}"
+    return f"{mean:.{digits}f} ± {np.std(values) * scale:.{digits}f}{unit} (n={len(values)})"
+
+
+def _table(header: list[str], rows: list[list[str]]) -> list[str]:
+    lines = ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+    lines += ["| " + " | ".join(row) + " |" for row in rows]
+    return lines
+
+
+def _sorted_architectures(runs: list[RunData]) -> list[str]:
+    order = list(ARCHITECTURE_ORDER.values())
+    names = {r.architecture for r in runs}
+    return sorted(names, key=lambda a: (order.index(a) if a in order else len(order), a))
+
+
+def _final_epoch(run: RunData) -> dict[str, float]:
+    epochs = run.history.get("epochs") or []
+    return epochs[-1] if epochs else {}
+
+
+# -- tables --------------------------------------------------------------------------
+def table_1(runs: list[RunData]) -> list[str]:
+    lines = ["## Table 1: loss and validation accuracy per architecture and regularisation", ""]
+    dagger = [r for r in runs if r.method == "DAgger"]
+    if not dagger:
+        return [*lines, "_No DAgger runs found: Table 1 needs runs such as `sweep` makes._", ""]
+    rows, missing = [], []
+    for arch in _sorted_architectures(dagger):
+        for g in REGULARISATION_ORDER:
+            group = [_final_epoch(r) for r in dagger if r.architecture == arch and r.regularisation == g]
+            if not group:
+                if g in REGULARISATION_ORDER[:3]:
+                    missing.append(f"{arch} ({g})")
+                    rows.append([arch, g, "—", "—", "—", "0"])
+                continue
+            rows.append([
+                arch, g,
+                _cell([e.get("train_loss") for e in group]),
+                _cell([e.get("val_loss") for e in group]),
+                _cell([e.get("val_acc_steer") for e in group], percent=True),
+                str(len(group)),
+            ])  # fmt: skip
+    lines += _table(["architecture", "regularisation", "train loss", "val loss", "val acc (steer)", "runs"], rows)
+    lines += ["", "Values of the final training epoch; validation is the held-out episodes of the aggregate."]
+    if missing:
+        lines += [f"Missing runs (shown as —): {', '.join(missing)}."]
+    return [*lines, ""]
+
+
+def table_2(runs: list[RunData]) -> list[str]:
+    lines = ["## Table 2: loss and accuracy over DAgger rounds with weight decay (L2)", ""]
+    l2 = [r for r in runs if r.method == "DAgger" and r.regularisation == "weight decay"]
+    if not l2:
+        return [*lines, "_No DAgger runs with weight decay found: Table 2 needs them (`sweep` makes "
+                        "`<architecture>-weight_decay`)._", ""]  # fmt: skip
+    archs = _sorted_architectures(l2)
+    rounds = max(len(r.history.get("rounds", [])) for r in l2)
+    header = ["round"] + [f"{a}: {m}" for a in archs for m in ("val loss", "val acc", "return")]
+    rows = []
+    for i in range(rounds):
+        row = [str(i)]
+        for arch in archs:
+            group = [r for r in l2 if r.architecture == arch]
+            per_epoch = [[e for e in r.history.get("epochs", []) if int(e["round"]) == i] for r in group]
+            last = [e[-1] for e in per_epoch if e]
+            returns = [r.history["rounds"][i]["return_mean"] for r in group if len(r.history.get("rounds", [])) > i]
+            row += [
+                _cell([e.get("val_loss") for e in last]),
+                _cell([e.get("val_acc_steer") for e in last], percent=True),
+                _cell(returns, digits=1),
+            ]
+        rows.append(row)
+    lines += _table(header, rows)
+    lines += ["", "Loss and accuracy at the last epoch of each round (on the aggregate so far); return: mean "
+                  "validation return of the pure learner after the round."]  # fmt: skip
+    return [*lines, ""]
+
+
+def table_3(runs: list[RunData]) -> list[str]:
+    lines = ["## Table 3: return per architecture on normal and re-coloured tracks", ""]
+    evaluated = [r for r in runs if r.evaluation and "palettes" in r.evaluation]
+    if not evaluated:
+        return [*lines, "_No evaluations found: Table 3 needs `evaluate --ckpt_path RUN/checkpoints/best.ckpt "
+                        "--palette all --output RUN/evaluation.json` (`sweep` runs it)._", ""]  # fmt: skip
+    groups: dict[str, list[RunData]] = defaultdict(list)
+    for r in evaluated:
+        groups[r.label].append(r)
+    order = {a: i for i, a in enumerate(ARCHITECTURE_ORDER.values())}
+    labels = sorted(
+        groups, key=lambda k: (groups[k][0].method != "DAgger", order.get(groups[k][0].architecture, 99), k)
+    )
+    rows = []
+    for label in labels:
+        row = [label]
+        for palette in PALETTE_NAMES:
+            results = [r.evaluation["palettes"].get(palette) for r in groups[label]]
+            results = [x for x in results if x]
+            if not results:
+                row.append("—")
+                continue
+            returns = [e["return"] for x in results for e in x["episodes"]]
+            laps = sum(e["lap_finished"] for x in results for e in x["episodes"])
+            row.append(f"{np.mean(returns):.1f} ± {np.std(returns):.1f} ({len(returns)} ep, {laps} laps)")
+        rows.append(row)
+    lines += _table(["policy (best checkpoint)"] + list(PALETTE_NAMES), rows)
+    first = evaluated[0].evaluation["palettes"]
+    sample = next(iter(first.values()))
+    seeds = [e["seed"] for e in sample["episodes"]]
+    lines += [
+        "",
+        f"Each cell: mean ± std of the return over the episodes (test env seeds {seeds[0]}-{seeds[-1]}, "
+        f"{len(seeds)} per palette and run, the same tracks on every palette), and laps completed; "
+        "`random` is domain randomisation of all colours.",
+    ]
+    return [*lines, ""]
+
+
+# -- graphs --------------------------------------------------------------------------
+def _plots(runs: list[RunData], output: Path) -> list[str]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.ticker import MaxNLocator
+
+    written = []
+    dagger = [r for r in runs if r.method == "DAgger"]
+    plain = [r for r in dagger if r.regularisation == "none"] or dagger
+
+    fig, (ax_loss, ax_acc) = plt.subplots(1, 2, figsize=(11, 4))
+    for r in plain:
+        epochs = r.history.get("epochs", [])
+        x = [e["epoch"] + 1 for e in epochs]
+        (line,) = ax_loss.plot(x, [e.get("val_loss", np.nan) for e in epochs], label=f"{r.label} val")
+        ax_loss.plot(x, [e.get("train_loss", np.nan) for e in epochs], "--", color=line.get_color(), alpha=0.6)
+        ax_acc.plot(x, [100 * e.get("val_acc_steer", np.nan) for e in epochs], label=r.label)
+    per_round = {r.history.get("dagger", {}).get("epochs_per_round") for r in plain}
+    if len(per_round) == 1 and None not in per_round:  # a new DAgger round (more data) starts after these epochs
+        longest = max(len(r.history.get("epochs", [])) for r in plain)
+        for ax in (ax_loss, ax_acc):
+            step = next(iter(per_round))
+            for x in range(step, longest, step):
+                ax.axvline(x + 0.5, color="grey", lw=0.6, ls=":")
+    ax_loss.set(xlabel="epoch", ylabel="loss (solid: val, dashed: train)", title="Loss vs epoch")
+    ax_acc.set(xlabel="epoch", ylabel="validation accuracy, steering (%)", title="Validation accuracy vs epoch")
+    for ax in (ax_loss, ax_acc):
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+    written.append(_save(fig, output / "loss_accuracy_vs_epoch.png"))
+
+    fig, ax = plt.subplots(figsize=(6.5, 4))
+    for r in plain + [r for r in runs if r.method == "BC"]:
+        rounds = r.history.get("rounds", [])
+        x = [h["round"] for h in rounds]
+        mean = np.array([h["return_mean"] for h in rounds])
+        std = np.array([h["return_std"] for h in rounds])
+        ax.errorbar(x, mean, yerr=std, capsize=3, marker="o", label=r.label)
+    ax.set(xlabel="DAgger round", ylabel="validation return (mean ± std)", title="Return vs DAgger round")
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    written.append(_save(fig, output / "return_vs_round.png"))
+
+    pairs = [
+        (a, [r for r in runs if r.architecture == a and r.regularisation == "none"])
+        for a in _sorted_architectures(runs)
+    ]
+    pairs = [(a, group) for a, group in pairs if {r.method for r in group} >= {"DAgger", "BC"}]
+    if pairs:
+        fig, ax = plt.subplots(figsize=(6.5, 4))
+        for arch, group in pairs:
+            for r in group:
+                rounds = r.history.get("rounds", [])
+                x = [h.get("dataset_size", h["round"]) for h in rounds]
+                marker = "o" if r.method == "DAgger" else "s"
+                means, stds = [h["return_mean"] for h in rounds], [h["return_std"] for h in rounds]
+                ax.errorbar(x, means, yerr=stds, capsize=3, marker=marker, label=f"{arch} {r.method}")
+        ax.set(xlabel="expert labels (states in the aggregate)", ylabel="validation return (mean ± std)",
+               title="DAgger vs behaviour cloning at equal labels")  # fmt: skip
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=7)
+        written.append(_save(fig, output / "dagger_vs_bc.png"))
+
+    evaluated = [r for r in runs if r.evaluation and "palettes" in r.evaluation]
+    if evaluated:
+        fig, ax = plt.subplots(figsize=(8, 4))
+        width = 0.8 / len(evaluated)
+        for i, r in enumerate(evaluated):
+            stats = [r.evaluation["palettes"].get(p) for p in PALETTE_NAMES]
+            means = [s["mean_return"] if s else np.nan for s in stats]
+            stds = [s["std_return"] if s else 0.0 for s in stats]
+            ax.bar(np.arange(len(PALETTE_NAMES)) + i * width, means, width, yerr=stds, capsize=2, label=r.label)
+        ax.set_xticks(np.arange(len(PALETTE_NAMES)) + 0.4 - width / 2, PALETTE_NAMES)
+        ax.set(ylabel="test return (mean ± std)", title="Return per palette (best checkpoints)")
+        ax.grid(alpha=0.3, axis="y")
+        ax.legend(fontsize=7)
+        written.append(_save(fig, output / "return_per_palette.png"))
+    return written
+
+
+def _save(fig, path: Path) -> Path:
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
+def _runs_section(runs: list[RunData]) -> list[str]:
+    rows = []
+    for r in runs:
+        d = r.history.get("dagger", {})
+        t = r.history.get("timings", {})
+        rows.append([
+            r.folder.name, r.architecture, r.regularisation, r.method,
+            f"{len(r.history.get('rounds', []))}/{d.get('rounds', '?')}", str(len(r.history.get("epochs", []))),
+            str(d.get("episodes_per_round", "?")), str(d.get("seed", "?")),
+            f"{t.get('rollout_s', 0):.0f} / {t.get('validation_s', 0):.0f}",
+            "yes" if r.evaluation else "no",
+        ])  # fmt: skip
+    header = ["run", "architecture", "regularisation", "method", "rounds", "epochs", "episodes/round", "seed",
+              "rollout / validation s", "evaluated"]  # fmt: skip
+    return ["## Runs", "", *_table(header, rows), ""]
+
+
+def write_report(folders: list[Path], output: Path) -> Path:
+    """Write ``output/report.md`` and its PNGs from the runs in ``folders``; returns the report's path."""
+    runs = collect_runs([Path(f) for f in folders])
+    output.mkdir(parents=True, exist_ok=True)
+    plots = _plots(runs, output)
+    lines = ["# dagger_lightning report", "", f"{len(runs)} runs.", ""]
+    lines += table_1(runs) + table_2(runs) + table_3(runs)
+    lines += ["## Graphs", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
+    lines += _runs_section(runs)
+    path = output / "report.md"
+    path.write_text("\n".join(lines))
+    return path
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(
+        prog="python -m dagger_lightning report",
+        description="Tables 1-3 and graphs (report.md + PNGs) from finished runs.",
+    )
+    parser.add_argument("runs", nargs="+", type=Path, help="run folders, or folders that hold run folders")
+    parser.add_argument("--output", required=True, type=Path, help="folder for report.md and the PNGs")
+    args = parser.parse_args(argv)
+    try:
+        if args.output.exists() and not args.output.is_dir():
+            raise ReportError(f"--output {str(args.output)!r} is a file; pass a folder.")
+        path = write_report(args.runs, args.output)
+    except (ReportError, OSError) as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    print(path.read_text())
+    print(f"Wrote {path}", file=sys.stderr)
+    return 0

@@ -160,3 +160,27 @@ def test_checkpoint_with_pickled_objects_is_refused_without_running_them(tmp_pat
     with pytest.raises(Exception, match="Weights only load failed"):  # what `fit --ckpt_path` uses
         AtomicCheckpointIO().load_checkpoint(path)
     assert "unpickled!" not in capsys.readouterr().out
+
+
+@pytest.mark.parametrize("name", ["feedforward", "recurrent_attention"])
+def test_channels_last_gives_the_same_logits(name):
+    frames = _frames(4)
+    torch.manual_seed(0)
+    plain = ARCHITECTURES[name]().eval()
+    fast = ARCHITECTURES[name](channels_last=True).eval()
+    fast.load_state_dict(plain.state_dict())
+    convs = [m.weight for m in fast.modules() if isinstance(m, torch.nn.Conv2d) and m.weight.shape[-1] > 1]
+    assert convs and all(w.is_contiguous(memory_format=torch.channels_last) for w in convs)
+    for a, b in zip(plain(frames), fast(frames)):
+        torch.testing.assert_close(a, b)
+
+
+@pytest.mark.slow  # compiling takes ~30 s per model on 2 cores
+def test_compiled_forward_matches_and_keeps_checkpoint_keys():
+    frames = _frames(4)
+    plain = ARCHITECTURES["attention"]().eval()
+    compiled = ARCHITECTURES["attention"](compile=True).eval()
+    compiled.load_state_dict(plain.state_dict())
+    assert compiled.state_dict().keys() == plain.state_dict().keys()
+    for a, b in zip(plain(frames), compiled(frames)):
+        torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)

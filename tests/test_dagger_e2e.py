@@ -143,7 +143,13 @@ def test_sigkill_anywhere_then_resume_gives_the_uninterrupted_run(run, tmp_path)
 
 
 def test_same_seed_gives_the_same_run(run, tmp_path):
+    # Killed while writing its first checkpoint (round 0's resume point): nothing half-written is left
+    # under the checkpoint's name, no data was committed, and a fresh start then runs as usual.
+    assert _killed_fit(tmp_path, "file-write:1") == []
+    assert not (tmp_path / "checkpoints" / "last.ckpt").exists()
+    assert list((tmp_path / "checkpoints").glob(".last.ckpt.*.tmp"))
     fit(tmp_path)
+    assert not list((tmp_path / "checkpoints").glob(".*.tmp"))
     assert AggregateStore(tmp_path / "data").checksum() == AggregateStore(run / "data").checksum()
     weights, dagger = _model_and_dagger_state(tmp_path)
     ref_weights, ref_dagger = _model_and_dagger_state(run)

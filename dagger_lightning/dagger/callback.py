@@ -235,6 +235,9 @@ class DAggerCallback(L.Callback):
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         store = self._datamodule(trainer).store
+        if trainer.is_global_zero:  # a checkpoint write a kill cut short (the old file, if any, is whole)
+            for leftover in self.checkpoint_dir(trainer).glob(".*.ckpt.*.tmp"):
+                leftover.unlink(missing_ok=True)
         if self.collected_rounds == 0 and self.collecting is None:
             if store.shards():
                 raise RuntimeError(

@@ -1,4 +1,4 @@
-"""The command line: ``python -m dagger_lightning {fit,validate,evaluate} ...``.
+"""The command line: ``python -m dagger_lightning {fit,validate,evaluate,report,sweep} ...``.
 
 ``fit`` and friends are LightningCLI: every constructor argument of the model,
 the datamodule, the trainer and the DAgger callback (``--dagger.*``) is a flag

@@ -40,27 +40,31 @@ def _timed(fn, repeats: int) -> float:
     return (time.perf_counter() - start) / repeats
 
 
+def _train_step(policy, optimiser, batch, autocast=None) -> None:
+    """One optimiser step on ``batch``, under ``autocast`` if given."""
+    policy.train()
+    optimiser.zero_grad()
+    with autocast or contextlib.nullcontext():
+        loss = policy.model_step(batch, "train")
+    loss.backward()
+    optimiser.step()
+
+
 def measure(name: str, repeats: int) -> dict[str, float]:
     torch.manual_seed(0)
     policy = ARCHITECTURES[name]()
     optimiser = policy.configure_optimizers()
     batch64 = _batch(policy, 64)
-
-    def train_step() -> None:
-        policy.train()
-        optimiser.zero_grad()
-        policy.model_step(batch64, "train").backward()
-        optimiser.step()
-
+    batch32 = _batch(policy, 32)
     frames1 = batch64["frames"][:1].numpy()
     frames32 = batch64["frames"][:32].numpy()
     return {
         "params": sum(p.numel() for p in policy.parameters()),
-        "train_sps": 64 / _timed(train_step, repeats),
+        "train_sps": 64 / _timed(lambda: _train_step(policy, optimiser, batch64), repeats),
         "act1_ms": _timed(lambda: policy.act(frames1), repeats * 5) * 1e3,
         "act32_ms": _timed(lambda: policy.act(frames32), repeats) * 1e3 / 32,
         "act32_batch_ms": _timed(lambda: policy.act(frames32), repeats) * 1e3,
-        "train32_ms": _timed(lambda: train_step_n(policy, optimiser, 32), repeats) * 1e3,
+        "train32_ms": _timed(lambda: _train_step(policy, optimiser, batch32), repeats) * 1e3,
     }
 
 
@@ -73,15 +77,10 @@ def train_samples_per_second(name: str, variant: str, repeats: int) -> float:
     policy = ARCHITECTURES[name](channels_last=variant == "channels_last", compile=variant == "compile")
     optimiser = policy.configure_optimizers()
     batch = _batch(policy, 64)
-    autocast = torch.autocast("cpu", dtype=torch.bfloat16) if variant == "bf16" else contextlib.nullcontext()
+    autocast = torch.autocast("cpu", dtype=torch.bfloat16) if variant == "bf16" else None
 
     def step() -> None:
-        policy.train()
-        optimiser.zero_grad()
-        with autocast:
-            loss = policy.model_step(batch, "train")
-        loss.backward()
-        optimiser.step()
+        _train_step(policy, optimiser, batch, autocast)
 
     if variant == "compile":
         step()  # the compile itself is not what is measured
@@ -90,14 +89,6 @@ def train_samples_per_second(name: str, variant: str, repeats: int) -> float:
 
 def measure_variants(repeats: int, variants: tuple[str, ...]) -> dict[str, dict[str, float]]:
     return {name: {v: train_samples_per_second(name, v, repeats) for v in variants} for name in ARCHITECTURES}
-
-
-def train_step_n(policy, optimiser, n: int) -> None:
-    batch = _batch(policy, n)
-    policy.train()
-    optimiser.zero_grad()
-    policy.model_step(batch, "train").backward()
-    optimiser.step()
 
 
 def quiet() -> None:

@@ -138,10 +138,14 @@ def _table(header: list[str], rows: list[list[str]]) -> list[str]:
     return lines
 
 
-def _sorted_architectures(runs: list[RunData]) -> list[str]:
+def _architecture_rank(architecture: str) -> tuple[int, str]:
+    """Sort key: the paper's order of architectures, unknown ones last."""
     order = list(ARCHITECTURE_ORDER.values())
-    names = {r.architecture for r in runs}
-    return sorted(names, key=lambda a: (order.index(a) if a in order else len(order), a))
+    return (order.index(architecture) if architecture in order else len(order), architecture)
+
+
+def _sorted_architectures(runs: list[RunData]) -> list[str]:
+    return sorted({r.architecture for r in runs}, key=_architecture_rank)
 
 
 def _final_epoch(run: RunData) -> dict[str, float]:
@@ -216,9 +220,8 @@ def table_3(runs: list[RunData]) -> list[str]:
     groups: dict[str, list[RunData]] = defaultdict(list)
     for r in evaluated:
         groups[r.label].append(r)
-    order = {a: i for i, a in enumerate(ARCHITECTURE_ORDER.values())}
     labels = sorted(
-        groups, key=lambda k: (groups[k][0].method != "DAgger", order.get(groups[k][0].architecture, 99), k)
+        groups, key=lambda k: (groups[k][0].method != "DAgger", _architecture_rank(groups[k][0].architecture), k)
     )
     rows = []
     for label in labels:

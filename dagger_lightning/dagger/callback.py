@@ -274,7 +274,7 @@ class DAggerCallback(L.Callback):
         for key, name in _EPOCH_METRICS.items():
             if key in trainer.callback_metrics:
                 record[name] = float(trainer.callback_metrics[key])
-        self.epochs = [e for e in self.epochs if e["epoch"] < trainer.current_epoch] + [record]
+        self.epochs.append(record)
         if epoch % self.epochs_per_round:
             self._write_history(trainer, pl_module)
             return
@@ -322,15 +322,17 @@ class DAggerCallback(L.Callback):
             on_episode=commit,
         )
         trainer.strategy.barrier()
-        self.shards = [s["name"] for s in store.shards()]
+        shards = store.shards()  # every rank's, read once
+        self.shards = [s["name"] for s in shards]
         self.collected_rounds = round_index + 1
         self.collecting = None
         self.timings["rollout_s"] += time.perf_counter() - start
-        new_rows = sum(s["rows"] for s in store.shards() if s["round"] == round_index and s["rank"] == rank)
+        new_rows = sum(s["rows"] for s in shards if s["round"] == round_index and s["rank"] == rank)
+        dataset_size = sum(s["rows"] for s in shards)
         metrics = {
             "dagger/round": round_index,
             "dagger/beta": beta,
-            "dagger/dataset_size": len(store),
+            "dagger/dataset_size": dataset_size,
             "dagger/collected_steps": new_rows,
         }
         if results:  # statistics of the episodes driven in this process
@@ -340,7 +342,7 @@ class DAggerCallback(L.Callback):
             metrics["dagger/expert_agreement"] = stats["expert_agreement"]
         self._log(trainer, metrics)
         rank_zero_info(
-            f"DAgger round {round_index}: beta {beta:.2f}, {new_rows} new states, aggregate {len(store)} states."
+            f"DAgger round {round_index}: beta {beta:.2f}, {new_rows} new states, aggregate {dataset_size} states."
         )
 
     def _validate(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> None:

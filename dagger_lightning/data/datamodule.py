@@ -44,15 +44,17 @@ class AggregateDataset(Dataset):
         self.rows = rows
         self.heads = heads
         self.starts = np.cumsum([0] + [len(m) for _, m in arrays])
-        self._files = [(frames.filename, frames.offset, frames.shape[1:]) for frames, _ in arrays]
+        # (path, byte offset of row 0, frame shape, bytes per frame) per shard, fixed per dataset.
+        self._files = [
+            (frames.filename, frames.offset, frames.shape[1:], int(np.prod(frames.shape[1:]))) for frames, _ in arrays
+        ]
         self._fds: dict[int, int] = {}
 
     def _frame(self, shard: int, local: int) -> np.ndarray:
-        path, offset, shape = self._files[shard]
+        path, offset, shape, size = self._files[shard]
         fd = self._fds.get(shard)
         if fd is None:  # opened lazily, so that each DataLoader worker has its own
             fd = self._fds[shard] = os.open(path, os.O_RDONLY)
-        size = int(np.prod(shape))
         data = os.pread(fd, size, offset + local * size)
         return np.frombuffer(data, dtype=np.uint8).reshape(shape)
 

@@ -108,6 +108,25 @@ def _sha256(path: Path) -> str:
     return digest.hexdigest()
 
 
+class _HashingWriter:
+    """A write-only file wrapper that hashes and counts what passes through it,
+    so a shard's SHA-256 and size come from the write itself, not a second read."""
+
+    def __init__(self) -> None:
+        self.f = None
+        self.digest = hashlib.sha256()
+        self.bytes = 0
+
+    def wrap(self, f) -> _HashingWriter:
+        self.f = f
+        return self
+
+    def write(self, data) -> int:
+        self.digest.update(data)
+        self.bytes += memoryview(data).nbytes
+        return self.f.write(data)
+
+
 def _write_frames(f, episodes: list[EpisodeRecord]) -> None:
     """Write the episodes' frames as one .npy array, episode by episode.
 
@@ -233,7 +252,8 @@ class AggregateStore:
         """
         if not episodes:
             return None
-        mine = [s for s in self.shards() if s["rank"] == rank]
+        manifest = self._manifest_path(rank)
+        mine = self._read_manifest(manifest)["shards"] if manifest.is_file() else []  # only this rank's
         name = self.shard_name(round_index, rank, episode_index)
         if any(s["name"] == name for s in mine):
             raise ValueError(f"Shard {name!r} is already committed in {str(self.root)!r}; an episode is stored once.")
@@ -258,8 +278,9 @@ class AggregateStore:
         )
         for kind, write in writers:
             path = self.root / f"{name}.{kind}.npy"
-            atomic_write_bytes(path, write)
-            files[kind] = {"file": path.name, "sha256": _sha256(path), "bytes": path.stat().st_size}
+            hashing = _HashingWriter()
+            atomic_write_bytes(path, lambda f, write=write, hashing=hashing: write(hashing.wrap(f)))
+            files[kind] = {"file": path.name, "sha256": hashing.digest.hexdigest(), "bytes": hashing.bytes}
         entry = {
             "name": name,
             "round": round_index,

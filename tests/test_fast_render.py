@@ -43,3 +43,17 @@ def test_rgb_array_video_frames_are_identical():
 def test_unknown_renderer():
     with pytest.raises(ValueError, match="valid renderers: fast, gymnasium"):
         make_env("normal", renderer="opengl")
+
+
+def test_unsupported_surface_falls_back_to_gymnasium(monkeypatch):
+    """On a display whose surfaces the rasteriser cannot draw on, frames still match, with a warning."""
+    from dagger_lightning.envs import raster
+
+    monkeypatch.setattr(raster, "supports_surface", lambda surface: False)
+    reference, fast = make_env("normal", renderer="gymnasium"), make_env("normal", renderer="fast")
+    reference.reset(seed=5)
+    with pytest.warns(UserWarning, match="gymnasium's renderer is used"):
+        fast.reset(seed=5)
+    for _ in range(30):
+        action = np.array([0.2, 0.6, 0.0], dtype=np.float32)
+        np.testing.assert_array_equal(fast.step(action)[0], reference.step(action)[0])

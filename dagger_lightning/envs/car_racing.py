@@ -95,11 +95,6 @@ class PaletteCarRacing(FastRenderMixin, CarRacing):
             return self._fast_render(mode)
         return super()._render(mode)
 
-    def _render_road(self, zoom, translation, angle):
-        if self.renderer == "fast":
-            return self._fast_render_road(zoom, translation, angle)
-        return super()._render_road(zoom, translation, angle)
-
 
 gym.register(id=ENV_ID, entry_point=PaletteCarRacing, max_episode_steps=MAX_EPISODE_STEPS)
 

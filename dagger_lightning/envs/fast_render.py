@@ -1,19 +1,21 @@
 """A faster CarRacing renderer that draws the same pixels as gymnasium's.
 
-gymnasium's ``_render_road`` rotates and translates ~730 polygons one vertex at
-a time in Python (``pygame.math.Vector2.rotate_rad``) and tests each against the
-screen before drawing it; ``_render`` also builds a new font every frame. Here
-the vertices of the grass and road polygons are stacked once per track and
-transformed and culled with numpy, the font is built once and the reward text is
-re-rendered only when it changes. The visible polygons are drawn with the same
-gfxdraw calls, in the same order, with the same float coordinates, so frames
+gymnasium's ``_render`` rotates ~730 polygons one vertex at a time in Python,
+hands the visible ones to two gfxdraw calls each, builds a new 1000x800 surface,
+a flipped copy of it and a font every frame. Here the track's polygons are
+stacked once per track and transformed with numpy in one go, a compiled
+rasteriser (``raster.py``: SDL_gfx's own integer algorithms) culls and draws all
+of them in one call into a canvas that lives as long as the env, the flip is a
+row-reversed copy into a second persistent surface, and the font, the reward
+text and the scaled-down surface are reused. The car, the indicators, the text
+and the final smoothscale are still gymnasium's and pygame's own calls, so frames
 are bit-identical (``tests/test_fast_render.py`` checks whole episodes).
 
 Exactness traps (DESIGN.md): pygame's ``rotate_rad`` reduces the angle with
 ``fmod(2 pi)`` and snaps angles within 1e-6 of a multiple of 90 degrees to exact
 rotations — ``_rotation`` reproduces both; and the contact listener rewrites a
-tile's colour when a wheel first touches it, so colours are read live from the
-same objects gymnasium draws from, never copied.
+tile's colour in place when a wheel touches it, so the tiles' colour arrays are
+re-pointed at rows of one stacked array that the renderer reads every frame.
 
 No library draws CarRacing faster with identical output, hence this module.
 """
@@ -21,6 +23,7 @@ No library draws CarRacing faster with identical output, hence this module.
 from __future__ import annotations
 
 import math
+import warnings
 
 import numpy as np
 import pygame
@@ -38,6 +41,8 @@ from gymnasium.envs.box2d.car_racing import (
     ZOOM,
 )
 from pygame import gfxdraw
+
+from dagger_lightning.envs import raster
 
 # pygame-ce's VECTOR_EPSILON: angles this close to k * 90 degrees rotate exactly.
 _PYGAME_VECTOR_EPSILON = 1e-6
@@ -86,108 +91,98 @@ def _grass_polygons() -> np.ndarray:
     return np.array(polys, dtype=np.float64)
 
 
-_GRASS = _grass_polygons()
-_GRASS_CENTRES = _GRASS.mean(axis=1)
-# Farthest surface pixel from the camera's anchor (W/2, H/4), plus a patch's
-# half diagonal: patches farther than this (in pixels) from the car cannot touch
-# the surface, so the exact cull below runs on the few near ones only.
-_SURFACE_REACH = math.hypot(WINDOW_W / 2, WINDOW_H * 3 / 4) + GRASS_DIM * math.sqrt(2) * ZOOM * SCALE
 _FIELD = np.array(
-    [(PLAYFIELD, PLAYFIELD), (PLAYFIELD, -PLAYFIELD), (-PLAYFIELD, -PLAYFIELD), (-PLAYFIELD, PLAYFIELD)],
+    [[(PLAYFIELD, PLAYFIELD), (PLAYFIELD, -PLAYFIELD), (-PLAYFIELD, -PLAYFIELD), (-PLAYFIELD, PLAYFIELD)]],
     dtype=np.float64,
 )
+_BACKGROUND_AND_GRASS = np.concatenate([_FIELD, _grass_polygons()])
 
 
-# A polygon whose bounding box misses the surface by more than this (pixels;
-# anti-aliased edges reach one pixel out) draws nothing, so skipping it leaves the
-# frame unchanged.
-_DRAW_MARGIN = 2.0
-
-
-def _visible(screen_polys: np.ndarray) -> np.ndarray:
-    """Polygons gymnasium draws (any vertex inside the screen grown by MAX_SHAPE_DIM)
-    that also touch the surface itself: the others change no pixel."""
-    x, y = screen_polys[..., 0], screen_polys[..., 1]
-    inside = (-MAX_SHAPE_DIM <= x) & (x <= WINDOW_W + MAX_SHAPE_DIM)
-    inside &= (-MAX_SHAPE_DIM <= y) & (y <= WINDOW_H + MAX_SHAPE_DIM)
-    touches = (x.max(axis=-1) >= -_DRAW_MARGIN) & (x.min(axis=-1) <= WINDOW_W + _DRAW_MARGIN)
-    touches &= (y.max(axis=-1) >= -_DRAW_MARGIN) & (y.min(axis=-1) <= WINDOW_H + _DRAW_MARGIN)
-    return inside.any(axis=-1) & touches
-
-
-_SURFACE_CORNERS = np.array(
-    [(-_DRAW_MARGIN, -_DRAW_MARGIN), (WINDOW_W + _DRAW_MARGIN, -_DRAW_MARGIN),
-     (WINDOW_W + _DRAW_MARGIN, WINDOW_H + _DRAW_MARGIN), (-_DRAW_MARGIN, WINDOW_H + _DRAW_MARGIN)]
-)  # fmt: skip
-
-
-def _covers_surface(quad: np.ndarray) -> bool:
-    """True if the convex quad holds the whole surface (plus the margin) inside it."""
-    edges = np.roll(quad, -1, axis=0) - quad
-    rel = _SURFACE_CORNERS[:, None, :] - quad[None, :, :]
-    cross = edges[None, :, 0] * rel[..., 1] - edges[None, :, 1] * rel[..., 0]
-    return bool(np.all(cross > 0) or np.all(cross < 0))
+def _surface_view(surface: pygame.Surface) -> np.ndarray:
+    """(H, W) uint32 view of a surface's pixels; the surface stays locked while it lives."""
+    return pygame.surfarray.pixels2d(surface).T
 
 
 class FastRenderMixin:
-    """The fast, identical counterparts of CarRacing's ``_render`` and ``_render_road``."""
+    """The fast, identical counterpart of CarRacing's ``_render`` for ``state_pixels`` and ``rgb_array``."""
 
-    _road_cache_key: tuple | None = None
-    _road_vertices: np.ndarray | None = None
-    _font = None
+    _linked_road_poly: list | None = None
+    _polygons: np.ndarray | None = None  # (1 + 400 + P, 4, 2) world coordinates
+    _clipped: np.ndarray | None = None  # gymnasium skips off-screen polygons, except the playfield
+    _road_colors: np.ndarray | None = None  # (P, 3) live tile colours
     _canvas: pygame.Surface | None = None
+    _canvas_pixels: np.ndarray | None = None
+    _flipped: pygame.Surface | None = None
+    _scaled: dict | None = None
+    _shifts: np.ndarray | None = None  # None: the surface is not one raster draws on
+    _color_cache: dict | None = None
+    _font = None
     _text_cache: tuple[str, pygame.Surface] | None = None
 
-    def _road_arrays(self) -> np.ndarray:
-        """(P, 4, 2) vertices of the track's polygons, stacked once per track."""
-        key = (id(self.road_poly), len(self.road_poly))
-        if key != self._road_cache_key:
-            self._road_vertices = np.array([poly for poly, _ in self.road_poly], dtype=np.float64)
-            self._road_cache_key = key
-        return self._road_vertices
+    def _link_track(self) -> None:
+        """Stack this track's polygons, and point every tile's colour at a row of one array."""
+        self._road_colors = np.array([color for _, color in self.road_poly], dtype=np.float64).reshape(-1, 3)
+        rows = {}
+        for index, (poly, color) in enumerate(self.road_poly):
+            if isinstance(color, np.ndarray):  # a tile; kerbs are constant tuples
+                rows[id(color)] = self._road_colors[index]
+                self.road_poly[index] = (poly, rows[id(color)])
+        for tile in self.road or ():
+            tile.color = rows.get(id(tile.color), tile.color)
+        road = np.array([poly for poly, _ in self.road_poly], dtype=np.float64).reshape(-1, 4, 2)
+        self._polygons = np.concatenate([_BACKGROUND_AND_GRASS, road])
+        self._clipped = np.ones(len(self._polygons), dtype=bool)
+        self._clipped[0] = False  # gymnasium draws the playfield with clip=False
+        self._linked_road_poly = self.road_poly  # held, so a new track's list is never mistaken for it
 
-    def _fast_render_road(self, zoom, translation, angle):
-        surf = self.surf
-        field = transform(_FIELD, angle, zoom, translation)
-        if _covers_surface(field):
-            # The playfield's edges are off the surface: filling it paints every
-            # pixel with the colour gfxdraw would, at the cost of a memset.
-            probe = pygame.Surface((1, 1))
-            gfxdraw.pixel(probe, 0, 0, self.bg_color)
-            surf.fill(probe.get_at((0, 0)))
-        else:
-            surf.fill((0, 0, 0))  # the reused canvas must start black, as a new Surface does
-            gfxdraw.aapolygon(surf, field.tolist(), self.bg_color)
-            gfxdraw.filled_polygon(surf, field.tolist(), self.bg_color)
+    def _mapped(self, color) -> int:
+        """The pixel value gfxdraw writes for ``color`` (pygame converts it, as gymnasium's call would)."""
+        key = tuple(np.asarray(color).tolist())
+        if key not in self._color_cache:
+            probe = pygame.Surface((1, 1), 0, self._canvas)
+            gfxdraw.pixel(probe, 0, 0, color)
+            self._color_cache[key] = probe.get_at_mapped((0, 0))
+        return self._color_cache[key]
 
-        car = np.array(self.car.hull.position, dtype=np.float64)
-        near = np.flatnonzero(np.hypot(*(_GRASS_CENTRES - car).T) * zoom <= _SURFACE_REACH + 2 * _DRAW_MARGIN)
-        grass = transform(_GRASS[near], angle, zoom, translation)
-        for index in np.flatnonzero(_visible(grass)):
-            poly = grass[index].tolist()
-            gfxdraw.aapolygon(surf, poly, self.grass_color)
-            gfxdraw.filled_polygon(surf, poly, self.grass_color)
+    def _polygon_colors(self) -> np.ndarray:
+        """(N,) mapped colours: playfield, 400 grass patches, then the road as gymnasium's ``int(c)`` sees it."""
+        shifts = self._shifts
+        rgb = self._road_colors.astype(np.int64)  # int() truncates, as gymnasium's [int(c) for c in color]
+        road = (rgb[:, 0] << shifts[0]) | (rgb[:, 1] << shifts[1]) | (rgb[:, 2] << shifts[2])
+        head = np.full(len(_BACKGROUND_AND_GRASS), self._mapped(self.grass_color), dtype=np.int64)
+        head[0] = self._mapped(self.bg_color)
+        return np.concatenate([head, road])
 
-        if not self.road_poly:
+    def _setup_surfaces(self) -> None:
+        self._canvas = pygame.Surface((WINDOW_W, WINDOW_H))  # gymnasium's call: the same pixel format
+        if not raster.supports_surface(self._canvas):
+            warnings.warn(
+                f"The fast renderer draws on 32-bit surfaces without alpha; this display gives "
+                f"{self._canvas.get_bitsize()}-bit ones with masks {self._canvas.get_masks()}, "
+                "so gymnasium's renderer is used.",
+                stacklevel=3,
+            )
             return
-        road = transform(self._road_arrays(), angle, zoom, translation)
-        for index in np.flatnonzero(_visible(road)):
-            poly = road[index].tolist()
-            color = [int(c) for c in self.road_poly[index][1]]  # live: contacts recolour tiles
-            gfxdraw.aapolygon(surf, poly, color)
-            gfxdraw.filled_polygon(surf, poly, color)
+        self._canvas_pixels = _surface_view(self._canvas)  # drawn by raster and pygame.draw; never blitted
+        self._flipped = pygame.Surface((WINDOW_W, WINDOW_H), 0, self._canvas)
+        self._scaled = {}
+        self._shifts = raster.channel_shifts(self._canvas)
+        self._color_cache = {}
 
     def _fast_render(self, mode: str):
         """``_render`` for the ``state_pixels`` and ``rgb_array`` modes."""
+        if self._canvas is None:
+            self._setup_surfaces()
+        if self._shifts is None:
+            return super()._render(mode)
         pygame.font.init()
         if self.clock is None:
             self.clock = pygame.time.Clock()
         if "t" not in self.__dict__:
             return None  # reset() not called yet
+        if self.road_poly is not self._linked_road_poly:
+            self._link_track()
 
-        if self._canvas is None:
-            self._canvas = pygame.Surface((WINDOW_W, WINDOW_H))
-        self.surf = self._canvas  # reused: _fast_render_road paints every pixel first
         angle = -self.car.hull.angle
         zoom = 0.1 * SCALE * max(1 - self.t, 0) + ZOOM * SCALE * min(self.t, 1)
         scroll_x = -(self.car.hull.position[0]) * zoom
@@ -195,9 +190,16 @@ class FastRenderMixin:
         trans = pygame.math.Vector2((scroll_x, scroll_y)).rotate_rad(angle)
         trans = (WINDOW_W / 2 + trans[0], WINDOW_H / 4 + trans[1])
 
-        self._render_road(zoom, trans, angle)
-        self.car.draw(self.surf, zoom, trans, angle, mode not in ["state_pixels_list", "state_pixels"])
-        self.surf = pygame.transform.flip(self.surf, False, True)
+        screen = transform(self._polygons, angle, zoom, trans)
+        raster.draw_road(
+            self._canvas_pixels, screen, self._polygon_colors(), self._clipped, MAX_SHAPE_DIM, self._shifts
+        )
+        self.car.draw(self._canvas, zoom, trans, angle, mode not in ["state_pixels_list", "state_pixels"])
+
+        flipped = _surface_view(self._flipped)
+        flipped[...] = self._canvas_pixels[::-1]  # pygame.transform.flip(surf, False, True), without a new surface
+        del flipped  # unlock: the text is blitted onto it
+        self.surf = self._flipped
         self._render_indicators(WINDOW_W, WINDOW_H)
 
         if self._font is None:
@@ -211,4 +213,7 @@ class FastRenderMixin:
         self.surf.blit(text, text_rect)
 
         size = (STATE_W, STATE_H) if mode == "state_pixels" else (VIDEO_W, VIDEO_H)
-        return self._create_image_array(self.surf, size)
+        if size not in self._scaled:
+            self._scaled[size] = pygame.Surface(size, 0, self._flipped)
+        scaled = pygame.transform.smoothscale(self.surf, size, self._scaled[size])
+        return np.transpose(np.array(pygame.surfarray.pixels3d(scaled)), axes=(1, 0, 2))

@@ -1,0 +1,349 @@
+"""Compiled rasterisers that write the pixels pygame's gfxdraw writes.
+
+CarRacing draws its playfield, grass and road with ``gfxdraw.aapolygon`` then
+``gfxdraw.filled_polygon`` per polygon. Those are SDL_gfx's integer algorithms
+(pygame-ce ships them in ``src_c/SDL_gfx``): coordinates truncated to Sint16,
+Cohen-Sutherland clipping in float32, Wu anti-aliased edges with 8-bit weights
+blended by ``_putPixelAlpha``'s unsigned 32-bit channel arithmetic, and a
+scanline fill with 16.16 fixed-point crossings. This module is a from-scratch
+implementation of the same arithmetic in numba, so one compiled call draws a
+whole frame's ~700 polygons (most culled in a few instructions) instead of ~60
+Python-level gfxdraw calls. It writes into the pygame surface's own pixel
+buffer; ``tests/test_fast_render.py`` checks whole episodes pixel for pixel
+against gymnasium's renderer.
+
+Only 32-bit surfaces without an alpha channel are handled (what
+``pygame.Surface((w, h))`` gives); ``supports_surface`` says whether a surface
+qualifies, and callers fall back to gymnasium's renderer otherwise.
+
+Why by hand: no library exposes SDL_gfx's rasteriser on numpy buffers, and
+gfxdraw's per-call cost (argument parsing, per-pixel function calls) is what
+made rendering slow.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+_U32 = 0xFFFFFFFF
+_LEFT, _RIGHT, _BOTTOM, _TOP = 1, 2, 4, 8
+
+
+def supports_surface(surface) -> bool:
+    """True for a 32-bit surface, no alpha channel, byte channels at bits 0, 8 and 16, contiguous rows."""
+    masks, shifts = surface.get_masks(), surface.get_shifts()
+    return (
+        surface.get_bytesize() == 4
+        and masks[3] == 0
+        and sorted(shifts[:3]) == [0, 8, 16]
+        and all(mask == 0xFF << shift for mask, shift in zip(masks[:3], shifts[:3]))
+        and surface.get_pitch() == 4 * surface.get_width()
+    )
+
+
+def channel_shifts(surface) -> np.ndarray:
+    """(3,) int64: where ``surface``'s R, G and B bytes sit in a pixel."""
+    return np.array(surface.get_shifts()[:3], dtype=np.int64)
+
+
+@njit(cache=True, inline="always")
+def _int16(value):
+    """C's conversion of an int to Sint16 (two's-complement wrap)."""
+    return ((value + 32768) & 0xFFFF) - 32768
+
+
+@njit(cache=True, inline="always")
+def _int32(value):
+    return ((value + 2147483648) & _U32) - 2147483648
+
+
+@njit(cache=True, inline="always")
+def _put_pixel(pix, x, y, color, alpha, shifts):
+    """SDL_gfx ``_putPixelAlpha`` for a 32-bit surface whose R, G, B bytes sit at ``shifts``.
+
+    SDL_gfx blends each channel in unsigned 32-bit arithmetic:
+    ``d + ((((c - d) mod 2^32) >> s) * alpha >> 8 << s)``, masked. For byte channels
+    at shifts 0, 8 and 16 the wraparound works out to the signed
+    ``d + floor((c - d) * alpha / 256)``, which is what is computed here
+    (``tests/test_raster.py`` checks the two agree for every c, d and alpha).
+    The byte above the channels ends up 0, as SDL_gfx's ``R | G | B`` leaves it.
+    """
+    height, width = pix.shape
+    if x < 0 or x >= width or y < 0 or y >= height:
+        return
+    if alpha == 255:
+        pix[y, x] = color
+        return
+    dest = np.int64(pix[y, x])
+    out = 0
+    for channel in range(3):
+        shift = shifts[channel]
+        d = (dest >> shift) & 255
+        c = (color >> shift) & 255
+        out |= (d + (((c - d) * alpha) >> 8)) << shift
+    pix[y, x] = out
+
+
+@njit(cache=True, inline="always")
+def _put_weighted(pix, x, y, color, weight, shifts):
+    """``pixelColorWeightNolock`` for an opaque colour: alpha = 255 * weight >> 8."""
+    _put_pixel(pix, _int16(x), _int16(y), color, (255 * weight) >> 8, shifts)
+
+
+@njit(cache=True)
+def _hline(pix, x1, x2, y, color):
+    height, width = pix.shape
+    x1, x2, y = _int16(x1), _int16(x2), _int16(y)
+    if x1 > x2:
+        x1, x2 = x2, x1
+    if x2 < 0 or x1 > width - 1 or y < 0 or y > height - 1:
+        return
+    pix[y, max(x1, 0) : min(x2, width - 1) + 1] = color
+
+
+@njit(cache=True)
+def _vline(pix, x, y1, y2, color):
+    height, width = pix.shape
+    x, y1, y2 = _int16(x), _int16(y1), _int16(y2)
+    if y1 > y2:
+        y1, y2 = y2, y1
+    if x < 0 or x > width - 1 or y2 < 0 or y1 > height - 1:
+        return
+    pix[max(y1, 0) : min(y2, height - 1) + 1, x] = color
+
+
+@njit(cache=True, inline="always")
+def _clip_code(x, y, right, bottom):
+    code = 0
+    if x < 0:
+        code |= _LEFT
+    elif x > right:
+        code |= _RIGHT
+    if y < 0:
+        code |= _TOP
+    elif y > bottom:
+        code |= _BOTTOM
+    return code
+
+
+@njit(cache=True, inline="always")
+def _float_to_int16(value):
+    return _int16(np.int64(value))  # C's (Sint16) of a float: truncate toward zero
+
+
+@njit(cache=True)
+def _aaline(pix, x1, y1, x2, y2, color, shifts):
+    """SDL_gfx ``_aalineColor`` with ``draw_endpoint = 0`` (what aapolygon uses)."""
+    height, width = pix.shape
+    right, bottom = width - 1, height - 1
+    # _clipLine: Cohen-Sutherland on Sint16 coordinates, slope in float32.
+    while True:
+        code1 = _clip_code(x1, y1, right, bottom)
+        code2 = _clip_code(x2, y2, right, bottom)
+        if (code1 | code2) == 0:
+            break
+        if code1 & code2:
+            return
+        if code1 == 0:
+            x1, y1, x2, y2 = x2, y2, x1, y1
+            code1 = code2
+        if x2 != x1:
+            slope = np.float32(y2 - y1) / np.float32(x2 - x1)
+        else:
+            slope = np.float32(1.0)
+        if code1 & _LEFT:
+            y1 = _int16(y1 + _float_to_int16(np.float32(0 - x1) * slope))
+            x1 = 0
+        elif code1 & _RIGHT:
+            y1 = _int16(y1 + _float_to_int16(np.float32(right - x1) * slope))
+            x1 = right
+        elif code1 & _BOTTOM:
+            if x2 != x1:
+                x1 = _int16(x1 + _float_to_int16(np.float32(bottom - y1) / slope))
+            y1 = bottom
+        elif code1 & _TOP:
+            if x2 != x1:
+                x1 = _int16(x1 + _float_to_int16(np.float32(0 - y1) / slope))
+            y1 = 0
+
+    xx0, yy0, xx1, yy1 = x1, y1, x2, y2
+    if yy0 > yy1:
+        xx0, yy0, xx1, yy1 = xx1, yy1, xx0, yy0
+    dx = xx1 - xx0
+    dy = yy1 - yy0
+    if dx == 0:
+        if dy > 0:
+            _vline(pix, x1, yy0, yy0 + dy, color)
+        else:
+            _put_pixel(pix, x1, y1, color, 255, shifts)
+        return
+    if dy == 0:
+        _hline(pix, xx0, xx0 + dx, y1, color)
+        return
+    xdir = 1
+    if dx < 0:
+        xdir = -1
+        dx = -dx
+    erracc = 0
+    _put_pixel(pix, x1, y1, color, 255, shifts)
+    if dy > dx:
+        erradj = (((dx << 16) // dy) << 16) & _U32
+        x0pxdir = xx0 + xdir
+        for _ in range(dy - 1):
+            before = erracc
+            erracc = (erracc + erradj) & _U32
+            if erracc <= before:
+                xx0 = x0pxdir
+                x0pxdir += xdir
+            yy0 += 1
+            weight = (erracc >> 24) & 255
+            _put_weighted(pix, xx0, yy0, color, 255 - weight, shifts)
+            _put_weighted(pix, x0pxdir, yy0, color, weight, shifts)
+    else:
+        erradj = (((dy << 16) // dx) << 16) & _U32
+        y0p1 = yy0 + 1
+        for _ in range(dx - 1):
+            before = erracc
+            erracc = (erracc + erradj) & _U32
+            if erracc <= before:
+                yy0 = y0p1
+                y0p1 += 1
+            xx0 += xdir
+            weight = (erracc >> 24) & 255
+            _put_weighted(pix, xx0, yy0, color, 255 - weight, shifts)
+            _put_weighted(pix, xx0, y0p1, color, weight, shifts)
+
+
+@njit(cache=True)
+def _aapolygon(pix, vx, vy, color, shifts):
+    n = vx.shape[0]
+    for i in range(1, n):
+        _aaline(pix, vx[i - 1], vy[i - 1], vx[i], vy[i], color, shifts)
+    _aaline(pix, vx[n - 1], vy[n - 1], vx[0], vy[0], color, shifts)
+
+
+@njit(cache=True)
+def _row_crossings(vx, vy, y, maxy, crossings):
+    """The 16.16 x crossings of scanline ``y`` (sorted), as filledPolygonColorMT computes them."""
+    n = vx.shape[0]
+    count = 0
+    for i in range(n):
+        ind1 = n - 1 if i == 0 else i - 1
+        ya, yb = vy[ind1], vy[i]
+        if ya < yb:
+            xa, xb = vx[ind1], vx[i]
+        elif ya > yb:
+            ya, yb = yb, ya
+            xa, xb = vx[i], vx[ind1]
+        else:
+            continue
+        if (ya <= y < yb) or (y == maxy and ya < y <= yb):
+            numerator = _int32(65536 * (y - ya))
+            quotient = abs(numerator) // (yb - ya)  # C division truncates toward zero
+            if numerator < 0:
+                quotient = -quotient
+            crossings[count] = _int32(_int32(quotient * (xb - xa)) + _int32(65536 * xa))
+            count += 1
+    for i in range(1, count):  # insertion sort: qsort's order for ints
+        value = crossings[i]
+        j = i - 1
+        while j >= 0 and crossings[j] > value:
+            crossings[j + 1] = crossings[j]
+            j -= 1
+        crossings[j + 1] = value
+    return count
+
+
+@njit(cache=True, inline="always")
+def _span_end(value):
+    return (value >> 16) + ((value & 32768) >> 15)
+
+
+@njit(cache=True)
+def _filled_polygon(pix, vx, vy, color, crossings):
+    """SDL_gfx ``filledPolygonColorMT``; rows off the surface draw nothing and are skipped."""
+    height = pix.shape[0]
+    miny, maxy = vy.min(), vy.max()
+    for y in range(max(miny, 0), min(maxy, height - 1) + 1):
+        count = _row_crossings(vx, vy, y, maxy, crossings)
+        for i in range(0, count - 1, 2):
+            _hline(pix, _span_end(crossings[i] + 1), _span_end(crossings[i + 1] - 1), y, color)
+
+
+@njit(cache=True)
+def _fill_covers_surface(pix, vx, vy, crossings):
+    """True if filled_polygon would paint every pixel of the surface."""
+    height, width = pix.shape
+    if vy.min() > 0 or vy.max() < height - 1:
+        return False
+    maxy = vy.max()
+    for y in range(height):
+        count = _row_crossings(vx, vy, y, maxy, crossings)
+        covered = False
+        for i in range(0, count - 1, 2):
+            a = _int16(_span_end(crossings[i] + 1))
+            b = _int16(_span_end(crossings[i + 1] - 1))
+            if min(a, b) <= 0 and max(a, b) >= width - 1:
+                covered = True
+        if not covered:
+            return False
+    return True
+
+
+@njit(cache=True)
+def _truncate(points, vx, vy):
+    """gfxdraw's coordinate conversion: int() of the float, then (Sint16)."""
+    for i in range(points.shape[0]):
+        vx[i] = _int16(np.int64(points[i, 0]))
+        vy[i] = _int16(np.int64(points[i, 1]))
+
+
+@njit(cache=True)
+def draw_polygon(pix, points, color, shifts):
+    """``gfxdraw.aapolygon`` then ``gfxdraw.filled_polygon`` of float ``points`` ((n, 2)) in one colour."""
+    n = points.shape[0]
+    vx = np.empty(n, np.int64)
+    vy = np.empty(n, np.int64)
+    _truncate(points, vx, vy)
+    _aapolygon(pix, vx, vy, color, shifts)
+    _filled_polygon(pix, vx, vy, color, np.empty(n, np.int64))
+
+
+@njit(cache=True)
+def draw_road(pix, polygons, colors, clipped, reach, shifts):
+    """Draw CarRacing's ``_render_road`` polygons into ``pix`` ((H, W) uint32).
+
+    Args:
+        polygons: (N, 4, 2) float64 screen coordinates; polygon 0 is the playfield.
+        colors: (N,) int64 mapped pixel values.
+        clipped: (N,) bool; True where gymnasium skips a polygon none of whose
+            vertices lie within ``reach`` pixels of the surface (its MAX_SHAPE_DIM test).
+        shifts: ``channel_shifts`` of the surface.
+    """
+    height, width = pix.shape
+    n = polygons.shape[1]
+    vx = np.empty(n, np.int64)
+    vy = np.empty(n, np.int64)
+    crossings = np.empty(n, np.int64)
+
+    _truncate(polygons[0], vx, vy)
+    if _fill_covers_surface(pix, vx, vy, crossings):
+        pix[:, :] = colors[0]  # the edges are off the surface; the fill paints every pixel
+    else:
+        pix[:, :] = 0  # gymnasium draws on a new (black) surface
+        _aapolygon(pix, vx, vy, colors[0], shifts)
+        _filled_polygon(pix, vx, vy, colors[0], crossings)
+
+    for p in range(1, polygons.shape[0]):
+        if clipped[p]:
+            near = False
+            for i in range(n):
+                x, y = polygons[p, i, 0], polygons[p, i, 1]
+                if -reach <= x <= width + reach and -reach <= y <= height + reach:
+                    near = True
+            if not near:
+                continue
+        _truncate(polygons[p], vx, vy)
+        _aapolygon(pix, vx, vy, colors[p], shifts)
+        _filled_polygon(pix, vx, vy, colors[p], crossings)

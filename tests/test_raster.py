@@ -1,0 +1,84 @@
+"""The compiled rasteriser writes exactly the pixels pygame's gfxdraw writes."""
+
+import numpy as np
+import pygame
+import pytest
+from pygame import gfxdraw
+
+from dagger_lightning.envs import raster
+
+WIDTH, HEIGHT = 320, 240
+
+
+def _noise_surface(rng):
+    surface = pygame.Surface((WIDTH, HEIGHT))
+    pixels = pygame.surfarray.pixels2d(surface)
+    pixels[...] = rng.integers(0, 2**24, size=pixels.shape, dtype=np.uint32)
+    del pixels
+    return surface
+
+
+def _random_quads(rng, count):
+    """Quads of every kind the renderer meets: on and off the surface, crossing its
+    edges and corners, tiny, huge, degenerate (repeated or collinear vertices),
+    axis-aligned and diagonal edges, coordinates far past the surface."""
+    quads = []
+    for _ in range(count):
+        kind = rng.integers(5)
+        if kind == 0:  # anywhere near the surface
+            quad = rng.uniform([-200, -200], [WIDTH + 200, HEIGHT + 200], size=(4, 2))
+        elif kind == 1:  # small, around a random point
+            quad = rng.uniform(-40, 400) + rng.uniform(-6, 6, size=(4, 2))
+        elif kind == 2:  # huge, far-off vertices
+            quad = rng.uniform(-20000, 20000, size=(4, 2))
+        elif kind == 3:  # axis-aligned or 45-degree edges, integer vertices
+            x, y = rng.integers(-50, WIDTH + 50), rng.integers(-50, HEIGHT + 50)
+            w, h = rng.integers(0, 120, size=2)
+            quad = np.array([(x, y), (x + w, y), (x + w, y + h), (x + (w if rng.random() < 0.5 else 0), y + w)])
+        else:  # a rotated rectangle, as CarRacing's tiles are
+            centre = rng.uniform([-100, -100], [WIDTH + 100, HEIGHT + 100])
+            angle, half = rng.uniform(0, 2 * np.pi), rng.uniform(1, 150, size=2)
+            corners = np.array([(-1, -1), (1, -1), (1, 1), (-1, 1)]) * half
+            rotation = np.array([[np.cos(angle), -np.sin(angle)], [np.sin(angle), np.cos(angle)]])
+            quad = centre + corners @ rotation.T
+        quads.append(quad.astype(np.float64))
+    return quads
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_polygons_match_gfxdraw(seed):
+    rng = np.random.default_rng(seed)
+    reference = _noise_surface(rng)
+    ours = reference.copy()
+    shifts = raster.channel_shifts(ours)
+    pixels = pygame.surfarray.pixels2d(ours).T
+    for quad in _random_quads(rng, 300):
+        color = tuple(int(c) for c in rng.integers(0, 256, size=3))
+        points = quad.tolist()
+        gfxdraw.aapolygon(reference, points, color)
+        gfxdraw.filled_polygon(reference, points, color)
+        raster.draw_polygon(pixels, quad, ours.map_rgb(color), shifts)
+    expected = pygame.surfarray.pixels2d(reference).T
+    differing = np.argwhere(pixels != expected)
+    assert len(differing) == 0, f"{len(differing)} pixels differ, first at (y, x) = {differing[:3].tolist()}"
+
+
+def test_blend_matches_sdl_gfx_unsigned_arithmetic():
+    """The signed per-channel formula in ``_put_pixel`` equals SDL_gfx's uint32 one, for every value."""
+    c, d = (a.ravel().astype(np.uint64) for a in np.meshgrid(np.arange(256), np.arange(256), indexing="ij"))
+    u32 = np.uint64(0xFFFFFFFF)
+    for shift in map(np.uint64, (0, 8, 16)):
+        mask = np.uint64(0xFF) << shift
+        cs, ds = c << shift, d << shift
+        diff = (cs - ds) & u32  # wraps, as Uint32 subtraction does
+        for alpha in map(np.uint64, range(256)):
+            step = (((diff >> shift) * alpha) & u32) >> np.uint64(8)
+            sdl = ((ds + ((step << shift) & u32)) & mask) >> shift
+            signed = d.astype(np.int64) + (((c.astype(np.int64) - d.astype(np.int64)) * int(alpha)) >> 8)
+            assert np.array_equal(sdl.astype(np.int64), signed), f"shift {shift}, alpha {alpha}"
+
+
+def test_unsupported_surfaces_are_refused():
+    assert raster.supports_surface(pygame.Surface((8, 8)))
+    assert not raster.supports_surface(pygame.Surface((8, 8), pygame.SRCALPHA))
+    assert not raster.supports_surface(pygame.Surface((8, 8), 0, 24))

@@ -217,17 +217,36 @@ def _aaline(pix, x1, y1, x2, y2, color, shifts):
 
 @njit(cache=True)
 def _aapolygon(pix, vx, vy, color, shifts):
+    """SDL_gfx ``aapolygonColor``: each edge, then the closing one, without endpoints."""
     n = vx.shape[0]
     for i in range(1, n):
         _aaline(pix, vx[i - 1], vy[i - 1], vx[i], vy[i], color, shifts)
     _aaline(pix, vx[n - 1], vy[n - 1], vx[0], vy[0], color, shifts)
 
 
+@njit(cache=True, inline="always")
+def _span_end(value):
+    return (value >> 16) + ((value & 32768) >> 15)
+
+
 @njit(cache=True)
-def _row_crossings(vx, vy, y, maxy, crossings):
-    """The 16.16 x crossings of scanline ``y`` (sorted), as filledPolygonColorMT computes them."""
+def _fill_spans(vx, vy, height, spans, pairs, bounds):
+    """The pixels SDL_gfx ``filledPolygonColorMT`` paints, row by row.
+
+    For rows ``bounds[0] <= y <= bounds[1]`` (the polygon's rows on the surface),
+    row ``y - bounds[0]`` of ``spans`` gets ``pairs`` (lo, hi) intervals: the fill
+    paints x in [lo, hi] clipped to the surface. Crossings are SDL_gfx's
+    ``(65536 * (y - y1) / (y2 - y1)) * (x2 - x1) + 65536 * x1`` for each edge
+    with ``y1 <= y < y2`` (or ``y == maxy``), walked down each edge with an
+    exact quotient-and-remainder step instead of one division per row.
+    """
     n = vx.shape[0]
-    count = 0
+    miny, maxy = vy.min(), vy.max()
+    row0, row1 = max(miny, 0), min(maxy, height - 1)
+    bounds[0], bounds[1] = row0, row1
+    if row1 < row0:
+        return
+    pairs[: row1 - row0 + 1] = 0  # crossings per row, until they become pairs below
     for i in range(n):
         ind1 = n - 1 if i == 0 else i - 1
         ya, yb = vy[ind1], vy[i]
@@ -237,58 +256,81 @@ def _row_crossings(vx, vy, y, maxy, crossings):
             ya, yb = yb, ya
             xa, xb = vx[i], vx[ind1]
         else:
+            continue  # horizontal edges cross no scanline
+        last = yb if yb == maxy else yb - 1  # rows [ya, yb), and yb itself on the last row
+        first, last = max(ya, row0), min(last, row1)
+        if first > last:
             continue
-        if (ya <= y < yb) or (y == maxy and ya < y <= yb):
-            numerator = _int32(65536 * (y - ya))
-            quotient = abs(numerator) // (yb - ya)  # C division truncates toward zero
-            if numerator < 0:
-                quotient = -quotient
-            crossings[count] = _int32(_int32(quotient * (xb - xa)) + _int32(65536 * xa))
-            count += 1
-    for i in range(1, count):  # insertion sort: qsort's order for ints
-        value = crossings[i]
-        j = i - 1
-        while j >= 0 and crossings[j] > value:
-            crossings[j + 1] = crossings[j]
-            j -= 1
-        crossings[j + 1] = value
-    return count
-
-
-@njit(cache=True, inline="always")
-def _span_end(value):
-    return (value >> 16) + ((value & 32768) >> 15)
+        dy, dx, base = yb - ya, xb - xa, _int32(65536 * xa)
+        if 65536 * (last - ya) < 2147483648:  # no int32 overflow: step the quotient exactly
+            numerator = 65536 * (first - ya)
+            quotient, remainder = numerator // dy, numerator % dy
+            quotient_step, remainder_step = 65536 // dy, 65536 % dy
+            for y in range(first, last + 1):
+                k = y - row0
+                spans[k, pairs[k]] = _int32(_int32(quotient * dx) + base)
+                pairs[k] += 1
+                quotient += quotient_step
+                remainder += remainder_step
+                if remainder >= dy:
+                    remainder -= dy
+                    quotient += 1
+        else:  # edges over 32768 rows tall: C's wrapped int arithmetic, row by row
+            for y in range(first, last + 1):
+                k = y - row0
+                numerator = _int32(65536 * (y - ya))
+                quotient = abs(numerator) // dy  # C division truncates toward zero
+                if numerator < 0:
+                    quotient = -quotient
+                spans[k, pairs[k]] = _int32(_int32(quotient * dx) + base)
+                pairs[k] += 1
+    for k in range(row1 - row0 + 1):
+        count = pairs[k]
+        row = spans[k]
+        for i in range(1, count):  # insertion sort: qsort's order for ints
+            value = row[i]
+            j = i - 1
+            while j >= 0 and row[j] > value:
+                row[j + 1] = row[j]
+                j -= 1
+            row[j + 1] = value
+        for i in range(0, count - 1, 2):  # hlineColor(xa, xb): Sint16, swapped if reversed
+            lo = _int16(_span_end(row[i] + 1))
+            hi = _int16(_span_end(row[i + 1] - 1))
+            row[i], row[i + 1] = min(lo, hi), max(lo, hi)
+        pairs[k] = count // 2
 
 
 @njit(cache=True)
-def _filled_polygon(pix, vx, vy, color, crossings):
-    """SDL_gfx ``filledPolygonColorMT``; rows off the surface draw nothing and are skipped."""
-    height = pix.shape[0]
-    miny, maxy = vy.min(), vy.max()
-    for y in range(max(miny, 0), min(maxy, height - 1) + 1):
-        count = _row_crossings(vx, vy, y, maxy, crossings)
-        for i in range(0, count - 1, 2):
-            _hline(pix, _span_end(crossings[i] + 1), _span_end(crossings[i + 1] - 1), y, color)
+def _paint_spans(pix, spans, pairs, bounds, color):
+    width = pix.shape[1]
+    for y in range(bounds[0], bounds[1] + 1):
+        k = y - bounds[0]
+        for i in range(pairs[k]):
+            lo, hi = spans[k, 2 * i], spans[k, 2 * i + 1]
+            if hi >= 0 and lo <= width - 1:
+                pix[y, max(lo, 0) : min(hi, width - 1) + 1] = color
 
 
 @njit(cache=True)
-def _fill_covers_surface(pix, vx, vy, crossings):
-    """True if filled_polygon would paint every pixel of the surface."""
+def _covers_surface(pix, spans, pairs, bounds):
+    """True if the fill paints every pixel of the surface."""
     height, width = pix.shape
-    if vy.min() > 0 or vy.max() < height - 1:
+    if bounds[0] != 0 or bounds[1] != height - 1:
         return False
-    maxy = vy.max()
-    for y in range(height):
-        count = _row_crossings(vx, vy, y, maxy, crossings)
+    for k in range(height):
         covered = False
-        for i in range(0, count - 1, 2):
-            a = _int16(_span_end(crossings[i] + 1))
-            b = _int16(_span_end(crossings[i + 1] - 1))
-            if min(a, b) <= 0 and max(a, b) >= width - 1:
+        for i in range(pairs[k]):
+            if spans[k, 2 * i] <= 0 and spans[k, 2 * i + 1] >= width - 1:
                 covered = True
         if not covered:
             return False
     return True
+
+
+@njit(cache=True)
+def _new_fill(height, n):
+    return np.empty((height, n), np.int64), np.empty(height, np.int64), np.empty(2, np.int64)
 
 
 @njit(cache=True)
@@ -300,14 +342,21 @@ def _truncate(points, vx, vy):
 
 
 @njit(cache=True)
+def _draw(pix, vx, vy, color, shifts, fill):
+    """``gfxdraw.aapolygon`` then ``gfxdraw.filled_polygon`` of integer vertices."""
+    _fill_spans(vx, vy, pix.shape[0], fill[0], fill[1], fill[2])
+    _aapolygon(pix, vx, vy, color, shifts)
+    _paint_spans(pix, fill[0], fill[1], fill[2], color)
+
+
+@njit(cache=True)
 def draw_polygon(pix, points, color, shifts):
     """``gfxdraw.aapolygon`` then ``gfxdraw.filled_polygon`` of float ``points`` ((n, 2)) in one colour."""
     n = points.shape[0]
     vx = np.empty(n, np.int64)
     vy = np.empty(n, np.int64)
     _truncate(points, vx, vy)
-    _aapolygon(pix, vx, vy, color, shifts)
-    _filled_polygon(pix, vx, vy, color, np.empty(n, np.int64))
+    _draw(pix, vx, vy, color, shifts, _new_fill(pix.shape[0], n))
 
 
 @njit(cache=True)
@@ -325,15 +374,16 @@ def draw_road(pix, polygons, colors, clipped, reach, shifts):
     n = polygons.shape[1]
     vx = np.empty(n, np.int64)
     vy = np.empty(n, np.int64)
-    crossings = np.empty(n, np.int64)
+    fill = _new_fill(height, n)
 
     _truncate(polygons[0], vx, vy)
-    if _fill_covers_surface(pix, vx, vy, crossings):
-        pix[:, :] = colors[0]  # the edges are off the surface; the fill paints every pixel
+    _fill_spans(vx, vy, height, fill[0], fill[1], fill[2])
+    if _covers_surface(pix, fill[0], fill[1], fill[2]):
+        pix[:, :] = colors[0]  # the fill paints every pixel, over whatever the edges drew
     else:
         pix[:, :] = 0  # gymnasium draws on a new (black) surface
         _aapolygon(pix, vx, vy, colors[0], shifts)
-        _filled_polygon(pix, vx, vy, colors[0], crossings)
+        _paint_spans(pix, fill[0], fill[1], fill[2], colors[0])
 
     for p in range(1, polygons.shape[0]):
         if clipped[p]:
@@ -345,5 +395,4 @@ def draw_road(pix, polygons, colors, clipped, reach, shifts):
             if not near:
                 continue
         _truncate(polygons[p], vx, vy)
-        _aapolygon(pix, vx, vy, colors[p], shifts)
-        _filled_polygon(pix, vx, vy, colors[p], crossings)
+        _draw(pix, vx, vy, colors[p], shifts, fill)

@@ -57,3 +57,25 @@ def test_unsupported_surface_falls_back_to_gymnasium(monkeypatch):
     for _ in range(30):
         action = np.array([0.2, 0.6, 0.0], dtype=np.float32)
         np.testing.assert_array_equal(fast.step(action)[0], reference.step(action)[0])
+
+
+def test_car_polygons_are_gymnasiums(monkeypatch):
+    """The vectorised car draw hands pygame exactly the polygons Car.draw does, in order."""
+    import pygame
+
+    calls = []
+    monkeypatch.setattr(pygame.draw, "polygon", lambda surface, color, points: calls.append((list(color), points)))
+    env = make_env("normal", renderer="fast")
+    env.reset(seed=9)
+    car_racing, rng = env.unwrapped, np.random.default_rng(9)
+    for step in range(400):
+        action = np.array([np.sin(step / 15), 0.6 if step % 90 < 60 else 0.0, 0.8 if step % 90 > 75 else 0.0])
+        env.step((action + rng.normal(0, 0.2, 3)).clip([-1, 0, 0], 1).astype(np.float32))
+        angle, zoom, translation = 0.3 + step * 0.01, 16.2, (500.5, 200.25)
+        calls.clear()
+        car_racing.car.draw(None, zoom, translation, angle, False)
+        expected = [(color, [tuple(p) for p in points]) for color, points in calls]
+        assert len(expected) >= 8  # four wheels and four hull parts, at least
+        calls.clear()
+        car_racing._draw_car(None, zoom, translation, angle)
+        assert [(color, [tuple(p) for p in points]) for color, points in calls] == expected, f"step {step}"

@@ -27,6 +27,7 @@ import warnings
 
 import numpy as np
 import pygame
+from gymnasium.envs.box2d.car_dynamics import SIZE, WHEEL_R, WHEEL_W, WHEEL_WHITE
 from gymnasium.envs.box2d.car_racing import (
     GRASS_DIM,
     MAX_SHAPE_DIM,
@@ -116,6 +117,7 @@ class FastRenderMixin:
     _scaled: dict | None = None
     _shifts: np.ndarray | None = None  # None: the surface is not one raster draws on
     _color_cache: dict | None = None
+    _car_parts: tuple | None = None  # (car, [(obj, body, float32 vertices) per fixture])
     _font = None
     _text_cache: tuple[str, pygame.Surface] | None = None
 
@@ -152,6 +154,59 @@ class FastRenderMixin:
         head = np.full(len(_BACKGROUND_AND_GRASS), self._mapped(self.grass_color), dtype=np.int64)
         head[0] = self._mapped(self.bg_color)
         return np.concatenate([head, road])
+
+    def _draw_car(self, surface: pygame.Surface, zoom: float, translation, angle: float) -> None:
+        """``Car.draw`` without particles (the ``state_pixels`` case), its vertices transformed in one go.
+
+        Box2D's ``transform * v`` is float32 arithmetic (``b2Mul``), reproduced here
+        with float32 numpy; the rotation, zoom and translation are ``transform``'s.
+        The polygons go to ``pygame.draw.polygon`` in gymnasium's order with the
+        same float coordinates (``tests/test_fast_render.py`` compares every call).
+        """
+        car = self.car
+        if self._car_parts is None or self._car_parts[0] is not car:
+            parts = [
+                (obj, fixture.body, np.array(fixture.shape.vertices, dtype=np.float32))
+                for obj in car.drawlist
+                for fixture in obj.fixtures
+            ]
+            self._car_parts = (car, parts)
+        polygons, colors = [], []
+        for obj, body, vertices in self._car_parts[1]:
+            frame = body.transform
+            rotation, position = frame.q, frame.position
+            b2 = np.array([rotation.c, rotation.s, position[0], position[1]], dtype=np.float32)
+            polygons.append((b2, vertices))
+            colors.append([int(c * 255) for c in obj.color])
+            if "phase" not in obj.__dict__:
+                continue
+            a1 = obj.phase
+            a2 = obj.phase + 1.2  # radians, as Car.draw
+            s1, s2, c1, c2 = math.sin(a1), math.sin(a2), math.cos(a1), math.cos(a2)
+            if s1 > 0 and s2 > 0:
+                continue
+            if s1 > 0:
+                c1 = np.sign(c1)
+            if s2 > 0:
+                c2 = np.sign(c2)
+            white = [
+                (-WHEEL_W * SIZE, +WHEEL_R * c1 * SIZE),
+                (+WHEEL_W * SIZE, +WHEEL_R * c1 * SIZE),
+                (+WHEEL_W * SIZE, +WHEEL_R * c2 * SIZE),
+                (-WHEEL_W * SIZE, +WHEEL_R * c2 * SIZE),
+            ]
+            polygons.append((b2, np.array(white, dtype=np.float32)))  # b2Vec2 stores float32
+            colors.append(WHEEL_WHITE)
+        frames = np.array([b2 for b2, _ in polygons])
+        counts = [len(v) for _, v in polygons]
+        local = np.concatenate([v for _, v in polygons])
+        c, s, px, py = (np.repeat(frames[:, i], counts) for i in range(4))
+        world = np.stack([(c * local[:, 0] - s * local[:, 1]) + px, (s * local[:, 0] + c * local[:, 1]) + py], axis=-1)
+        screen = transform(world.astype(np.float64), angle, zoom, translation).tolist()
+        start = 0
+        for count, color in zip(counts, colors):
+            pygame.draw.polygon(surface, color=color, points=screen[start : start + count])
+            start += count
 
     def _setup_surfaces(self) -> None:
         self._canvas = pygame.Surface((WINDOW_W, WINDOW_H))  # gymnasium's call: the same pixel format
@@ -194,7 +249,10 @@ class FastRenderMixin:
         raster.draw_road(
             self._canvas_pixels, screen, self._polygon_colors(), self._clipped, MAX_SHAPE_DIM, self._shifts
         )
-        self.car.draw(self._canvas, zoom, trans, angle, mode not in ["state_pixels_list", "state_pixels"])
+        if mode == "state_pixels":
+            self._draw_car(self._canvas, zoom, trans, angle)
+        else:  # rgb_array draws the skid particles too
+            self.car.draw(self._canvas, zoom, trans, angle, True)
 
         flipped = _surface_view(self._flipped)
         flipped[...] = self._canvas_pixels[::-1]  # pygame.transform.flip(surf, False, True), without a new surface

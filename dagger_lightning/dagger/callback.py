@@ -175,7 +175,7 @@ class DAggerCallback(L.Callback):
                 break
         else:
             path = str(self.checkpoint_dir(trainer) / "last.ckpt")
-        trainer.save_checkpoint(path)
+        trainer.save_checkpoint(path, weights_only=False)  # the full state: a resume point
 
     def _vector_env(self):
         """The rollout envs, started once per fit (worker start-up costs seconds)."""
@@ -375,7 +375,7 @@ class DAggerCallback(L.Callback):
         self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
         self._log(trainer, record)
         if improved:
-            trainer.save_checkpoint(self.checkpoint_dir(trainer) / BEST_CHECKPOINT)
+            trainer.save_checkpoint(self.checkpoint_dir(trainer) / BEST_CHECKPOINT, weights_only=False)
         if trainer.is_global_zero:
             self._log_media(trainer, pl_module, results[0].video, round_index)
         rank_zero_info(

@@ -7,9 +7,11 @@ stacked once per track and transformed with numpy in one go, a compiled
 rasteriser (``raster.py``: SDL_gfx's own integer algorithms) culls and draws all
 of them in one call into a canvas that lives as long as the env, the flip is a
 row-reversed copy into a second persistent surface, and the font, the reward
-text and the scaled-down surface are reused. The car, the indicators, the text
-and the final smoothscale are still gymnasium's and pygame's own calls, so frames
-are bit-identical (``tests/test_fast_render.py`` checks whole episodes).
+text and the scaled-down surface are reused. The car's vertices are transformed
+in one numpy pass and handed to the same ``pygame.draw.polygon`` calls; the
+indicators, the text and the final smoothscale are gymnasium's and pygame's own
+calls, so frames are bit-identical (``tests/test_fast_render.py`` checks whole
+episodes).
 
 Exactness traps (DESIGN.md): pygame's ``rotate_rad`` reduces the angle with
 ``fmod(2 pi)`` and snaps angles within 1e-6 of a multiple of 90 degrees to exact

@@ -9,8 +9,9 @@ scanline fill with 16.16 fixed-point crossings. This module is a from-scratch
 implementation of the same arithmetic in numba, so one compiled call draws a
 whole frame's ~700 polygons (most culled in a few instructions) instead of ~60
 Python-level gfxdraw calls. It writes into the pygame surface's own pixel
-buffer; ``tests/test_fast_render.py`` checks whole episodes pixel for pixel
-against gymnasium's renderer.
+buffer. ``tests/test_raster.py`` compares random polygons (on, off and across the
+surface's edges, degenerate, huge) with gfxdraw pixel for pixel, and
+``tests/test_fast_render.py`` whole episodes with gymnasium's renderer.
 
 Only 32-bit surfaces without an alpha channel are handled (what
 ``pygame.Surface((w, h))`` gives); ``supports_surface`` says whether a surface

@@ -16,7 +16,9 @@ float32 ``[B, 3]``) and an ``action_set``; nothing here knows the models.
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from typing import Protocol
 
@@ -117,6 +119,28 @@ def make_vector_env(
     return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED, context="spawn")
 
 
+@contextmanager
+def _inference_threads(envs: gym.vector.VectorEnv, policy: Policy | None):
+    """Leave a core to each env worker while the learner's forward pass runs here.
+
+    torch's intra-op pool takes every core by default; beside ``num_envs`` busy
+    worker processes that oversubscribes them (2 cores, 2 workers, feed-forward
+    policy: 206 steps/s with 2 threads, 256 with 1). The count is restored after.
+    """
+    if policy is None or not isinstance(envs, AsyncVectorEnv):
+        yield
+        return
+    import torch  # only the learner's process gets here, and it has torch already
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    before = torch.get_num_threads()
+    torch.set_num_threads(max(1, cores - envs.num_envs))
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
 def rollout(
     envs: gym.vector.VectorEnv,
     seeds: Sequence[int],
@@ -196,82 +220,83 @@ def rollout(
             return None, None
         return envs.reset(seed=seed_list, options={"reset_mask": mask})
 
-    obs, info = start(list(range(n)), first=True)
-    expert_actions = info["expert_action"].astype(np.float32)
-    while any(e is not None for e in slot_episode):
-        active = np.array([e is not None for e in slot_episode])
-        learner_actions = None
-        if policy is not None and beta < 1.0:
-            learner_actions = policy.act(obs)
-        expert_acts = np.array([g.random() < beta if g is not None else True for g in slot_rng])
-        actions = expert_actions.copy() if expert_transform is None else expert_transform(expert_actions)
-        if learner_actions is not None:
-            chosen = learner_actions.copy()
-            if not action_set.predicts_pedals:
-                chosen[:, 1:] = expert_actions[:, 1:]  # cruise control: the expert's speed loop
-            actions[~expert_acts] = chosen[~expert_acts]
-            # One vectorised encode per step for every env: does the learner pick the expert's classes?
-            agrees = (action_set.encode(learner_actions) == action_set.encode(expert_actions)).all(axis=1)
-        for slot in np.flatnonzero(active):
-            buf = buffers[slot]
-            result = results[slot_episode[slot]]
-            if keep_frames:
-                buf["frames"].append(np.array(obs[slot]))
-                buf["expert"].append(expert_actions[slot])
-                buf["learner"].append(not expert_acts[slot])
-            if slot_episode[slot] < video_episodes:
-                buf["video"].append(np.array(obs[slot]))
-            if learner_actions is not None:
-                result.compared_steps += 1
-                result.agreement_steps += int(agrees[slot])
-                result.learner_steps += int(not expert_acts[slot])
-        obs, reward, terminated, truncated, info = envs.step(actions)
+    with _inference_threads(envs, policy):
+        obs, info = start(list(range(n)), first=True)
         expert_actions = info["expert_action"].astype(np.float32)
-        finished = []
-        for slot in np.flatnonzero(active):
-            result = results[slot_episode[slot]]
-            result.episode_return += float(reward[slot])
-            result.length += 1
-            if terminated[slot] or truncated[slot]:
-                result.lap_finished = bool(info["lap_finished"][slot])
+        while any(e is not None for e in slot_episode):
+            active = np.array([e is not None for e in slot_episode])
+            learner_actions = None
+            if policy is not None and beta < 1.0:
+                learner_actions = policy.act(obs)
+            expert_acts = np.array([g.random() < beta if g is not None else True for g in slot_rng])
+            actions = expert_actions.copy() if expert_transform is None else expert_transform(expert_actions)
+            if learner_actions is not None:
+                chosen = learner_actions.copy()
+                if not action_set.predicts_pedals:
+                    chosen[:, 1:] = expert_actions[:, 1:]  # cruise control: the expert's speed loop
+                actions[~expert_acts] = chosen[~expert_acts]
+                # One vectorised encode per step for every env: does the learner pick the expert's classes?
+                agrees = (action_set.encode(learner_actions) == action_set.encode(expert_actions)).all(axis=1)
+            for slot in np.flatnonzero(active):
                 buf = buffers[slot]
+                result = results[slot_episode[slot]]
                 if keep_frames:
-                    frames = np.stack(buf["frames"])
-                    expert = np.stack(buf["expert"]).astype(np.float32)
-                    labels = np.full((len(frames), 2), -1, dtype=np.int64)
-                    encoded = action_set.encode(expert)
-                    labels[:, : encoded.shape[1]] = encoded
-                    result.record = EpisodeRecord(
-                        frames=frames,
-                        expert_actions=expert,
-                        labels=labels,
-                        learner_acted=np.array(buf["learner"], dtype=bool),
-                        seed=result.seed,
-                        palette=palette,
-                        round=round_index,
-                        episode_return=result.episode_return,
-                        lap_finished=result.lap_finished,
+                    buf["frames"].append(np.array(obs[slot]))
+                    buf["expert"].append(expert_actions[slot])
+                    buf["learner"].append(not expert_acts[slot])
+                if slot_episode[slot] < video_episodes:
+                    buf["video"].append(np.array(obs[slot]))
+                if learner_actions is not None:
+                    result.compared_steps += 1
+                    result.agreement_steps += int(agrees[slot])
+                    result.learner_steps += int(not expert_acts[slot])
+            obs, reward, terminated, truncated, info = envs.step(actions)
+            expert_actions = info["expert_action"].astype(np.float32)
+            finished = []
+            for slot in np.flatnonzero(active):
+                result = results[slot_episode[slot]]
+                result.episode_return += float(reward[slot])
+                result.length += 1
+                if terminated[slot] or truncated[slot]:
+                    result.lap_finished = bool(info["lap_finished"][slot])
+                    buf = buffers[slot]
+                    if keep_frames:
+                        frames = np.stack(buf["frames"])
+                        expert = np.stack(buf["expert"]).astype(np.float32)
+                        labels = np.full((len(frames), 2), -1, dtype=np.int64)
+                        encoded = action_set.encode(expert)
+                        labels[:, : encoded.shape[1]] = encoded
+                        result.record = EpisodeRecord(
+                            frames=frames,
+                            expert_actions=expert,
+                            labels=labels,
+                            learner_acted=np.array(buf["learner"], dtype=bool),
+                            seed=result.seed,
+                            palette=palette,
+                            round=round_index,
+                            episode_return=result.episode_return,
+                            lap_finished=result.lap_finished,
+                        )
+                    if buf.get("video"):
+                        result.video = np.stack(buf["video"])
+                    buffers[slot] = {}
+                    slot_rng[slot] = None
+                    finished.append(slot)
+                    bar.update(1)
+                    if on_episode is not None:
+                        on_episode(slot_episode[slot], result)
+                        result.record = None
+            if finished:
+                new_obs, new_info = start(finished)
+                if new_obs is not None:
+                    restarted = new_info["_expert_action"] if "_expert_action" in new_info else np.ones(n, bool)
+                    obs = np.where(restarted[:, None, None, None], new_obs, obs)
+                    expert_actions = np.where(
+                        restarted[:, None],
+                        new_info["expert_action"].astype(np.float32),
+                        expert_actions,
                     )
-                if buf.get("video"):
-                    result.video = np.stack(buf["video"])
-                buffers[slot] = {}
-                slot_rng[slot] = None
-                finished.append(slot)
-                bar.update(1)
-                if on_episode is not None:
-                    on_episode(slot_episode[slot], result)
-                    result.record = None
-        if finished:
-            new_obs, new_info = start(finished)
-            if new_obs is not None:
-                restarted = new_info["_expert_action"] if "_expert_action" in new_info else np.ones(n, bool)
-                obs = np.where(restarted[:, None, None, None], new_obs, obs)
-                expert_actions = np.where(
-                    restarted[:, None],
-                    new_info["expert_action"].astype(np.float32),
-                    expert_actions,
-                )
-    bar.close()
+        bar.close()
     return [results[i] for i in range(len(seeds))]
 
 

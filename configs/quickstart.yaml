@@ -1,6 +1,6 @@
 # The README's main job: DAgger on CarRacing on 2 CPU cores in under 15 minutes.
 # python -m dagger_lightning fit --config configs/quickstart.yaml
-# Measured (2 cores, 2026-12-13): fit + evaluate 14m20s, best checkpoint 917.7 +- 11.1
+# Measured (2 cores, 2026-12-13): fit + evaluate 12m28s, best checkpoint 917.7 +- 11.1
 # (min 878.4, 19/20 laps) over test seeds 1000-1019; validation return 918-924 from round 1 on.
 seed_everything: 0
 model:

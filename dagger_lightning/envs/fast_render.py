@@ -101,6 +101,26 @@ _FIELD = np.array(
 _BACKGROUND_AND_GRASS = np.concatenate([_FIELD, _grass_polygons()])
 
 
+def _wheel_stripe(phase: float) -> np.ndarray | None:
+    """The white stripe ``Car.draw`` paints on a wheel at ``phase`` (float32, as b2Vec2 stores it), or None."""
+    a1 = phase
+    a2 = phase + 1.2  # radians, as Car.draw
+    s1, s2, c1, c2 = math.sin(a1), math.sin(a2), math.cos(a1), math.cos(a2)
+    if s1 > 0 and s2 > 0:
+        return None
+    if s1 > 0:
+        c1 = np.sign(c1)
+    if s2 > 0:
+        c2 = np.sign(c2)
+    white = [
+        (-WHEEL_W * SIZE, +WHEEL_R * c1 * SIZE),
+        (+WHEEL_W * SIZE, +WHEEL_R * c1 * SIZE),
+        (+WHEEL_W * SIZE, +WHEEL_R * c2 * SIZE),
+        (-WHEEL_W * SIZE, +WHEEL_R * c2 * SIZE),
+    ]
+    return np.array(white, dtype=np.float32)
+
+
 def _surface_view(surface: pygame.Surface) -> np.ndarray:
     """(H, W) uint32 view of a surface's pixels; the surface stays locked while it lives."""
     return pygame.surfarray.pixels2d(surface).T
@@ -111,7 +131,6 @@ class FastRenderMixin:
 
     _linked_road_poly: list | None = None
     _polygons: np.ndarray | None = None  # (1 + 400 + P, 4, 2) world coordinates
-    _clipped: np.ndarray | None = None  # gymnasium skips off-screen polygons, except the playfield
     _road_colors: np.ndarray | None = None  # (P, 3) live tile colours
     _canvas: pygame.Surface | None = None
     _canvas_pixels: np.ndarray | None = None
@@ -119,7 +138,7 @@ class FastRenderMixin:
     _scaled: dict | None = None
     _shifts: np.ndarray | None = None  # None: the surface is not one raster draws on
     _color_cache: dict | None = None
-    _car_parts: tuple | None = None  # (car, [(obj, body, float32 vertices) per fixture])
+    _car_parts: tuple | None = None  # (car, [(body, [float32 vertices per fixture]) per drawn body])
     _font = None
     _text_cache: tuple[str, pygame.Surface] | None = None
 
@@ -135,8 +154,6 @@ class FastRenderMixin:
             tile.color = rows.get(id(tile.color), tile.color)
         road = np.array([poly for poly, _ in self.road_poly], dtype=np.float64).reshape(-1, 4, 2)
         self._polygons = np.concatenate([_BACKGROUND_AND_GRASS, road])
-        self._clipped = np.ones(len(self._polygons), dtype=bool)
-        self._clipped[0] = False  # gymnasium draws the playfield with clip=False
         self._linked_road_poly = self.road_poly  # held, so a new track's list is never mistaken for it
 
     def _mapped(self, color) -> int:
@@ -168,37 +185,23 @@ class FastRenderMixin:
         car = self.car
         if self._car_parts is None or self._car_parts[0] is not car:
             parts = [
-                (obj, fixture.body, np.array(fixture.shape.vertices, dtype=np.float32))
-                for obj in car.drawlist
-                for fixture in obj.fixtures
+                (body, [np.array(fixture.shape.vertices, dtype=np.float32) for fixture in body.fixtures])
+                for body in car.drawlist
             ]
             self._car_parts = (car, parts)
         polygons, colors = [], []
-        for obj, body, vertices in self._car_parts[1]:
-            frame = body.transform
+        for obj, fixtures in self._car_parts[1]:
+            frame = obj.transform  # a body's fixtures share it; Car.draw reads it once per fixture
             rotation, position = frame.q, frame.position
             b2 = np.array([rotation.c, rotation.s, position[0], position[1]], dtype=np.float32)
-            polygons.append((b2, vertices))
-            colors.append([int(c * 255) for c in obj.color])
-            if "phase" not in obj.__dict__:
-                continue
-            a1 = obj.phase
-            a2 = obj.phase + 1.2  # radians, as Car.draw
-            s1, s2, c1, c2 = math.sin(a1), math.sin(a2), math.cos(a1), math.cos(a2)
-            if s1 > 0 and s2 > 0:
-                continue
-            if s1 > 0:
-                c1 = np.sign(c1)
-            if s2 > 0:
-                c2 = np.sign(c2)
-            white = [
-                (-WHEEL_W * SIZE, +WHEEL_R * c1 * SIZE),
-                (+WHEEL_W * SIZE, +WHEEL_R * c1 * SIZE),
-                (+WHEEL_W * SIZE, +WHEEL_R * c2 * SIZE),
-                (-WHEEL_W * SIZE, +WHEEL_R * c2 * SIZE),
-            ]
-            polygons.append((b2, np.array(white, dtype=np.float32)))  # b2Vec2 stores float32
-            colors.append(WHEEL_WHITE)
+            color = [int(c * 255) for c in obj.color]
+            stripe = _wheel_stripe(obj.phase) if "phase" in obj.__dict__ else None
+            for vertices in fixtures:  # Car.draw: each fixture, then the wheel's white stripe, if seen
+                polygons.append((b2, vertices))
+                colors.append(color)
+                if stripe is not None:
+                    polygons.append((b2, stripe))
+                    colors.append(WHEEL_WHITE)
         frames = np.array([b2 for b2, _ in polygons])
         counts = [len(v) for _, v in polygons]
         local = np.concatenate([v for _, v in polygons])
@@ -248,9 +251,7 @@ class FastRenderMixin:
         trans = (WINDOW_W / 2 + trans[0], WINDOW_H / 4 + trans[1])
 
         screen = transform(self._polygons, angle, zoom, trans)
-        raster.draw_road(
-            self._canvas_pixels, screen, self._polygon_colors(), self._clipped, MAX_SHAPE_DIM, self._shifts
-        )
+        raster.draw_road(self._canvas_pixels, screen, self._polygon_colors(), MAX_SHAPE_DIM, self._shifts)
         if mode == "state_pixels":
             self._draw_car(self._canvas, zoom, trans, angle)
         else:  # rgb_array draws the skid particles too

@@ -92,26 +92,29 @@ def _put_weighted(pix, x, y, color, weight, shifts):
     _put_pixel(pix, _int16(x), _int16(y), color, (255 * weight) >> 8, shifts)
 
 
+@njit(cache=True, inline="always")
+def _clamped(a, b, size):
+    """SDL_gfx's h/vline clipping: (lo, hi) of the Sint16 run a..b (either order) within [0, size)."""
+    a, b = _int16(a), _int16(b)
+    return max(min(a, b), 0), min(max(a, b), size - 1)  # lo > hi: nothing to draw
+
+
 @njit(cache=True)
 def _hline(pix, x1, x2, y, color):
     height, width = pix.shape
-    x1, x2, y = _int16(x1), _int16(x2), _int16(y)
-    if x1 > x2:
-        x1, x2 = x2, x1
-    if x2 < 0 or x1 > width - 1 or y < 0 or y > height - 1:
-        return
-    pix[y, max(x1, 0) : min(x2, width - 1) + 1] = color
+    y = _int16(y)
+    lo, hi = _clamped(x1, x2, width)
+    if 0 <= y < height and lo <= hi:
+        pix[y, lo : hi + 1] = color
 
 
 @njit(cache=True)
 def _vline(pix, x, y1, y2, color):
     height, width = pix.shape
-    x, y1, y2 = _int16(x), _int16(y1), _int16(y2)
-    if y1 > y2:
-        y1, y2 = y2, y1
-    if x < 0 or x > width - 1 or y2 < 0 or y1 > height - 1:
-        return
-    pix[max(y1, 0) : min(y2, height - 1) + 1, x] = color
+    x = _int16(x)
+    lo, hi = _clamped(y1, y2, height)
+    if 0 <= x < width and lo <= hi:
+        pix[lo : hi + 1, x] = color
 
 
 @njit(cache=True, inline="always")
@@ -304,13 +307,10 @@ def _fill_spans(vx, vy, height, spans, pairs, bounds):
 
 @njit(cache=True)
 def _paint_spans(pix, spans, pairs, bounds, color):
-    width = pix.shape[1]
     for y in range(bounds[0], bounds[1] + 1):
         k = y - bounds[0]
         for i in range(pairs[k]):
-            lo, hi = spans[k, 2 * i], spans[k, 2 * i + 1]
-            if hi >= 0 and lo <= width - 1:
-                pix[y, max(lo, 0) : min(hi, width - 1) + 1] = color
+            _hline(pix, spans[k, 2 * i], spans[k, 2 * i + 1], y, color)
 
 
 @njit(cache=True)
@@ -338,8 +338,8 @@ def _new_fill(height, n):
 def _truncate(points, vx, vy):
     """gfxdraw's coordinate conversion: int() of the float, then (Sint16)."""
     for i in range(points.shape[0]):
-        vx[i] = _int16(np.int64(points[i, 0]))
-        vy[i] = _int16(np.int64(points[i, 1]))
+        vx[i] = _float_to_int16(points[i, 0])
+        vy[i] = _float_to_int16(points[i, 1])
 
 
 @njit(cache=True)
@@ -361,14 +361,14 @@ def draw_polygon(pix, points, color, shifts):
 
 
 @njit(cache=True)
-def draw_road(pix, polygons, colors, clipped, reach, shifts):
+def draw_road(pix, polygons, colors, reach, shifts):
     """Draw CarRacing's ``_render_road`` polygons into ``pix`` ((H, W) uint32).
 
     Args:
-        polygons: (N, 4, 2) float64 screen coordinates; polygon 0 is the playfield.
+        polygons: (N, 4, 2) float64 screen coordinates; polygon 0 is the playfield,
+            always drawn; the others are skipped, as gymnasium skips them, when no
+            vertex lies within ``reach`` pixels of the surface (its MAX_SHAPE_DIM test).
         colors: (N,) int64 mapped pixel values.
-        clipped: (N,) bool; True where gymnasium skips a polygon none of whose
-            vertices lie within ``reach`` pixels of the surface (its MAX_SHAPE_DIM test).
         shifts: ``channel_shifts`` of the surface.
     """
     height, width = pix.shape
@@ -387,13 +387,13 @@ def draw_road(pix, polygons, colors, clipped, reach, shifts):
         _paint_spans(pix, fill[0], fill[1], fill[2], colors[0])
 
     for p in range(1, polygons.shape[0]):
-        if clipped[p]:
-            near = False
-            for i in range(n):
-                x, y = polygons[p, i, 0], polygons[p, i, 1]
-                if -reach <= x <= width + reach and -reach <= y <= height + reach:
-                    near = True
-            if not near:
-                continue
+        near = False
+        for i in range(n):
+            x, y = polygons[p, i, 0], polygons[p, i, 1]
+            if -reach <= x <= width + reach and -reach <= y <= height + reach:
+                near = True
+                break
+        if not near:
+            continue
         _truncate(polygons[p], vx, vy)
         _draw(pix, vx, vy, colors[p], shifts, fill)

@@ -33,7 +33,6 @@ def main() -> None:
     rows = envs.measure()
     for name, (one, two) in rollouts.measure().items():
         rows.append((f"rollout steps/s {name}, num_envs 1 / 2", f"{one:.0f} / {two:.0f} ({two / one:.2f}x)"))
-    torch.set_num_threads(os.cpu_count() or 1)
     models.quiet()
     variants = models.VARIANTS + (("compile",) if args.compile else ())
     for name, speeds in models.measure_variants(args.repeats, variants).items():

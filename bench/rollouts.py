@@ -1,7 +1,9 @@
 """Rollout steps/s with each architecture's (untrained) policy acting, at num_envs 1 and 2.
 
 The learner acts every step (beta = 0) with batched inference in the main process;
-the expert labels every state in the env workers. Episodes are capped so each
+the expert labels every state in the env workers. torch's threads are what
+``rollout`` gives the policy (every core at num_envs 1; the cores the workers
+leave at 2), as in ``fit`` and ``evaluate``. Episodes are capped so each
 measurement is short.
 
     python bench/rollouts.py [--steps 400] [--episodes 2]
@@ -12,8 +14,6 @@ from __future__ import annotations
 import argparse
 import os
 import time
-
-import torch
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
@@ -36,7 +36,6 @@ def steps_per_second(name: str, num_envs: int, steps: int, episodes: int) -> flo
 
 def measure(steps: int = 400, episodes: int = 2) -> dict[str, tuple[float, float]]:
     """Steps/s at num_envs 1 and 2 per architecture."""
-    torch.set_num_threads(1)  # the env workers need the other core
     return {name: (steps_per_second(name, 1, steps, episodes), steps_per_second(name, 2, steps, episodes))
             for name in ARCHITECTURES}  # fmt: skip
 

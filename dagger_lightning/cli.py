@@ -24,7 +24,7 @@ from lightning.pytorch.plugins.io import TorchCheckpointIO
 from dagger_lightning.checkpoint_io import AtomicCheckpointIO
 from dagger_lightning.dagger.callback import CHECKPOINT_DIRNAME, DAggerCallback
 from dagger_lightning.data import AggregatedDataModule
-from dagger_lightning.models import ARCHITECTURES, PolicyModule, check_checkpoint_matches
+from dagger_lightning.models import ARCHITECTURES, PolicyModule, check_checkpoint_matches, constructor_arguments
 
 EXTRA_COMMANDS = {
     "evaluate": "measure the expert or a checkpoint on test seeds",
@@ -78,7 +78,7 @@ class DaggerCLI(LightningCLI):
         model = config.model
         init_args = dict(vars(model.init_args)) if model.get("init_args") else {}
         checkpoint = check_checkpoint_matches(ckpt_path, model.class_path, init_args)
-        hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
+        hparams = constructor_arguments(checkpoint["hyper_parameters"])
         self.config = self.parser.parse_object(
             {subcommand: {"model": {"class_path": checkpoint["policy_class"], "init_args": hparams}}}, self.config
         )

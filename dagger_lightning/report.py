@@ -31,15 +31,12 @@ import numpy as np
 
 from dagger_lightning.dagger.callback import HISTORY_FILE, HISTORY_VERSION
 from dagger_lightning.envs import PALETTE_NAMES
+from dagger_lightning.models import ARCHITECTURES
 
+# What `sweep` (or a user) saves `evaluate --palette all --output` as, in a run folder.
 EVALUATION_FILE = "evaluation.json"
-ARCHITECTURE_ORDER = {
-    "FeedForwardPolicy": "feedforward",
-    "RecurrentPolicy": "recurrent",
-    "AttentionPolicy": "attention",
-    "RecurrentAttentionPolicy": "recurrent_attention",
-    "PilotNetPolicy": "pilotnet",
-}
+# Policy class name -> short name, in the paper's order (the order of ARCHITECTURES).
+ARCHITECTURE_ORDER = {cls.__name__: short for short, cls in ARCHITECTURES.items()}
 REGULARISATION_ORDER = ("none", "weight decay", "dropout", "weight decay + dropout")
 
 

@@ -8,6 +8,7 @@
 
 from __future__ import annotations
 
+TEST_BASE = 1000  # evaluate's default first test seed
 VALIDATION_BASE = 500_000
 TRAIN_BASE = 1_000_000
 # Sizes of the training blocks: at most this many episodes per rank and round,

@@ -26,15 +26,15 @@ from pathlib import Path
 
 from dagger_lightning.dagger.callback import CHECKPOINT_DIRNAME, HISTORY_FILE
 from dagger_lightning.envs import MAX_EPISODE_STEPS
+from dagger_lightning.report import EVALUATION_FILE, write_report
+from dagger_lightning.seeds import TEST_BASE
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 ARCHITECTURES = ("feedforward", "recurrent", "attention", "recurrent_attention")
 REGULARISATIONS = {"none": None, "weight_decay": "paper/weight_decay.yaml", "dropout": "paper/dropout.yaml"}
 BC_RUN = "feedforward-none-bc"
-EVALUATION_FILE = "evaluation.json"
 # Test episodes per palette: the paper's evaluation was a handful of laps per track.
 EPISODES = {"quick": 3, "full": 20}
-TEST_SEED = 1000  # evaluation episodes use env seeds 1000, 1001, ...
 
 
 @dataclass
@@ -98,7 +98,7 @@ def _evaluate_command(folder: Path, episodes: int, max_episode_steps: int) -> li
     return [
         sys.executable, "-m", "dagger_lightning", "evaluate",
         "--ckpt_path", str(folder / CHECKPOINT_DIRNAME / "best.ckpt"),
-        "--palette", "all", "--episodes", str(episodes), "--seed", str(TEST_SEED), "--num_envs", "2",
+        "--palette", "all", "--episodes", str(episodes), "--seed", str(TEST_BASE), "--num_envs", "2",
         "--max_episode_steps", str(max_episode_steps), "--output", str(folder / EVALUATION_FILE), "--no_progress",
     ]  # fmt: skip
 
@@ -145,8 +145,6 @@ def sweep(
                 break
     if dry_run:
         return 0
-    from dagger_lightning.report import write_report
-
     report = write_report([output / run.name for run in runs if (output / run.name).is_dir()], output / "report")
     print(f"Report: {report}")
     if failed:

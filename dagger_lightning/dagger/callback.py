@@ -40,9 +40,10 @@ from lightning.pytorch.utilities import rank_zero_info
 from dagger_lightning.dagger.rollout import make_vector_env, rollout, summarise
 from dagger_lightning.dagger.schedules import BetaSchedule
 from dagger_lightning.data.datamodule import AggregatedDataModule
-from dagger_lightning.data.store import atomic_write_bytes
+from dagger_lightning.data.store import atomic_write_bytes, remove_unfinished_writes
 from dagger_lightning.envs import MAX_EPISODE_STEPS, check_palette
 from dagger_lightning.faults import crash_point
+from dagger_lightning.models.base import constructor_arguments
 from dagger_lightning.seeds import training_seeds, validation_seeds
 from dagger_lightning.visuals import attention_figure, enlarge, write_video
 
@@ -192,7 +193,7 @@ class DAggerCallback(L.Callback):
         """``history.json`` in the run folder: what the run is, and its metrics so far."""
         if not trainer.is_global_zero:
             return
-        hparams = {k: v for k, v in pl_module.hparams.items() if not k.startswith("_")}
+        hparams = constructor_arguments(pl_module.hparams)
         body = {
             "version": HISTORY_VERSION,
             "model": type(pl_module).__name__,
@@ -236,8 +237,7 @@ class DAggerCallback(L.Callback):
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         store = self._datamodule(trainer).store
         if trainer.is_global_zero:  # a checkpoint write a kill cut short (the old file, if any, is whole)
-            for leftover in self.checkpoint_dir(trainer).glob(".*.ckpt.*.tmp"):
-                leftover.unlink(missing_ok=True)
+            remove_unfinished_writes(self.checkpoint_dir(trainer), "*.ckpt")
         if self.collected_rounds == 0 and self.collecting is None:
             if store.shards():
                 raise RuntimeError(

@@ -164,6 +164,12 @@ def atomic_write_bytes(path: Path, write) -> None:
         raise
 
 
+def remove_unfinished_writes(folder: Path, name: str = "*") -> None:
+    """Delete what ``atomic_write_bytes`` leaves when killed mid-write: ``.NAME.<random>.tmp`` files."""
+    for path in folder.glob(f".{name}.*.tmp"):
+        path.unlink(missing_ok=True)
+
+
 class AggregateStore:
     """Append-only, checksummed, memory-mapped store of labelled states.
 
@@ -308,11 +314,10 @@ class AggregateStore:
 
     def sweep(self) -> None:
         """Delete temporary files and shard files no manifest names."""
+        remove_unfinished_writes(self.root)
         named = {f["file"] for s in self.shards() for f in s["files"].values()}
-        for path in self.root.iterdir():
-            if path.name.startswith(".") and path.name.endswith(".tmp"):
-                path.unlink(missing_ok=True)
-            elif path.suffix == ".npy" and path.name not in named:
+        for path in self.root.glob("*.npy"):
+            if path.name not in named:
                 path.unlink(missing_ok=True)
 
     # -- reading -----------------------------------------------------------------

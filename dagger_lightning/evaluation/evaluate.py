@@ -23,7 +23,7 @@ from dagger_lightning.actions import MODES, ActionSet
 from dagger_lightning.dagger.rollout import make_vector_env, rollout, summarise
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, check_palette
 from dagger_lightning.experts import ExpertConfig
-from dagger_lightning.seeds import check_test_seed
+from dagger_lightning.seeds import TEST_BASE, check_test_seed
 from dagger_lightning.visuals import attention_figure, enlarge, write_video
 
 POLICIES = ("expert", "expert-pid", "expert-quantised")
@@ -52,7 +52,7 @@ def evaluate(
     ckpt_path: str | None = None,
     palette: str = "normal",
     episodes: int = 20,
-    seed: int = 1000,
+    seed: int = TEST_BASE,
     num_envs: int = 1,
     max_episode_steps: int = MAX_EPISODE_STEPS,
     action_set: ActionSet | None = None,
@@ -175,8 +175,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--seed",
         type=int,
-        default=1000,
-        help="seed of the first episode (default 1000)",
+        default=TEST_BASE,
+        help=f"seed of the first episode (default {TEST_BASE})",
     )
     parser.add_argument(
         "--num_envs",

@@ -1,7 +1,13 @@
 """Policy architectures, each a LightningModule, and checkpoint loading."""
 
 from dagger_lightning.models.attention import AttentionPolicy, RecurrentAttentionPolicy
-from dagger_lightning.models.base import PolicyModule, check_checkpoint_matches, load_policy, read_checkpoint
+from dagger_lightning.models.base import (
+    PolicyModule,
+    check_checkpoint_matches,
+    constructor_arguments,
+    load_policy,
+    read_checkpoint,
+)
 from dagger_lightning.models.feedforward import FeedForwardPolicy
 from dagger_lightning.models.pilotnet import PilotNetPolicy
 from dagger_lightning.models.recurrent import RecurrentPolicy
@@ -23,6 +29,7 @@ __all__ = [
     "RecurrentAttentionPolicy",
     "RecurrentPolicy",
     "check_checkpoint_matches",
+    "constructor_arguments",
     "load_policy",
     "read_checkpoint",
 ]

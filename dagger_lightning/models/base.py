@@ -252,6 +252,11 @@ class PolicyModule(L.LightningModule):
         checkpoint["action_set"] = asdict(self.action_set)
 
 
+def constructor_arguments(hparams: dict[str, Any]) -> dict[str, Any]:
+    """A policy's saved hyperparameters less LightningCLI's own entries (``_class_path``, ...)."""
+    return {k: v for k, v in hparams.items() if not k.startswith("_")}
+
+
 def read_checkpoint(path: str | Path, map_location: str = "cpu") -> dict[str, Any]:
     """A dagger_lightning checkpoint's contents, loaded weights-only (nothing is unpickled).
 
@@ -324,9 +329,7 @@ def load_policy(path: str | Path, map_location: str = "cpu") -> PolicyModule:
     checkpoint = read_checkpoint(path, map_location)
     module_name, _, class_name = checkpoint["policy_class"].rpartition(".")
     cls = getattr(importlib.import_module(module_name), class_name)
-    # LightningCLI records the class as ``_class_path``; the rest are constructor arguments.
-    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
-    policy = cls(**hparams)
+    policy = cls(**constructor_arguments(checkpoint["hyper_parameters"]))
     policy.load_state_dict(checkpoint["state_dict"])
     policy.eval()
     return policy

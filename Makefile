@@ -19,10 +19,14 @@ $(STAMP): pyproject.toml
 	$(PY) -m pip install -q -e ".[dev]"
 	touch $(STAMP)
 
+# The README's expected range of the quickstart's test mean (see the README for where it comes from).
+QUICKSTART_EXPECTED := 880-930
+
 run: install
 	$(PY) -m dagger_lightning fit --config configs/quickstart.yaml
 	$(PY) -m dagger_lightning evaluate --ckpt_path runs/quickstart/checkpoints/best.ckpt \
-		--episodes 20 --seed 1000 --num_envs 2 --output runs/quickstart/evaluation.json
+		--episodes 40 --seed 1000 --output runs/quickstart/evaluation.json
+	$(PY) -m dagger_lightning.closing runs/quickstart --expected $(QUICKSTART_EXPECTED)
 
 test: install
 	$(PY) -m pytest -q

@@ -2,7 +2,6 @@
 # python -m dagger_lightning fit --config configs/quickstart.yaml
 # Measured (2 cores, 2026-12-13): fit + evaluate 12m28s, best checkpoint 917.7 +- 11.1
 # (min 878.4, 19/20 laps) over test seeds 1000-1019; validation return 918-924 from round 1 on.
-seed_everything: 0
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:
@@ -21,7 +20,6 @@ dagger:
   validation_episodes: 10
   beta: exponential
   beta_decay: 0.3  # beta 1, 0.3, 0.09, ...: the learner drives from round 1 on
-  num_envs: 2
   seed: 0
 trainer:
   default_root_dir: runs/quickstart

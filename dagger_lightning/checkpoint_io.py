@@ -17,7 +17,7 @@ from typing import Any
 import torch
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
-from dagger_lightning.data.store import atomic_write_bytes
+from dagger_lightning.runfolder import atomic_write_bytes
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):

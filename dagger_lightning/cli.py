@@ -22,15 +22,44 @@ from lightning.pytorch.cli import LightningCLI
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 
 from dagger_lightning.checkpoint_io import AtomicCheckpointIO
-from dagger_lightning.dagger.callback import CHECKPOINT_DIRNAME, DAggerCallback
+from dagger_lightning.dagger.callback import DAggerCallback
 from dagger_lightning.data import AggregatedDataModule
 from dagger_lightning.models import ARCHITECTURES, PolicyModule, check_checkpoint_matches, constructor_arguments
+from dagger_lightning.runfolder import CHECKPOINT_DIRNAME, LAST_CHECKPOINT, RunLock
 
+LIGHTNING_COMMANDS = {
+    "fit": "train a policy with DAgger (or BC): every round's rollouts, training and validation",
+    "validate": "the validation loss and accuracy of a checkpoint on a run's aggregate",
+    "test": "Lightning's test loop over a datamodule (the driving test is `evaluate`)",
+    "predict": "Lightning's predict loop over a datamodule",
+}
 EXTRA_COMMANDS = {
-    "evaluate": "measure the expert or a checkpoint on test seeds",
+    "evaluate": "measure the expert or a checkpoint on test seeds, on one palette or all",
     "report": "the paper's tables and graphs from finished runs",
     "sweep": "the paper's experiments (4 architectures x regularisation, DAgger vs BC), then the report",
 }
+
+
+def program_name(argv0: str | None = None) -> str:
+    """The name the user typed: ``python -m dagger_lightning`` or the console script's."""
+    argv0 = sys.argv[0] if argv0 is None else argv0
+    name = Path(argv0).name
+    return "python -m dagger_lightning" if name in ("__main__.py", "-m", "") else name
+
+
+def top_level_help(prog: str) -> str:
+    """Every subcommand with one line each (LightningCLI's own help lists only its four)."""
+    width = max(map(len, {**LIGHTNING_COMMANDS, **EXTRA_COMMANDS}))
+    lines = [
+        f"usage: {prog} COMMAND [--help] [options]",
+        "",
+        "Imitation learning with DAgger on CarRacing, in PyTorch Lightning.",
+        "",
+        "commands:",
+    ]
+    lines += [f"  {name:<{width}}  {text}" for name, text in {**LIGHTNING_COMMANDS, **EXTRA_COMMANDS}.items()]
+    lines += ["", f"`{prog} COMMAND --help` lists a command's options, e.g. `{prog} fit --help`."]
+    return "\n".join(lines)
 
 
 class DaggerCLI(LightningCLI):
@@ -38,6 +67,18 @@ class DaggerCLI(LightningCLI):
 
     def add_arguments_to_parser(self, parser) -> None:
         parser.add_lightning_class_args(DAggerCallback, "dagger")
+
+    def _set_seed(self) -> None:
+        """One run seed: unless ``--seed_everything`` is given, it is ``--dagger.seed``.
+
+        LightningCLI's default (True) draws a random seed, and a config's fixed one
+        made every ``--dagger.seed`` start from the same weights and batch order.
+        LightningCLI has no public hook between parsing and seeding, hence the override.
+        """
+        config = self.config.get(self.subcommand, self.config) if self.subcommand else self.config
+        if config.get("seed_everything") is True and config.get("dagger") is not None:
+            config.seed_everything = int(config.dagger.seed)
+        super()._set_seed()
 
     def before_instantiate_classes(self) -> None:
         config = self.config.get(self.subcommand, self.config)
@@ -54,6 +95,9 @@ class DaggerCLI(LightningCLI):
             raise ValueError(
                 f"--trainer.default_root_dir {str(root)!r} cannot be written ({error.strerror}); pass a writable one."
             ) from error
+        if self.subcommand == "fit" and not _is_secondary_rank():
+            # One writer per run folder, for the life of this process (DDP's other ranks share rank 0's).
+            self._run_lock = RunLock(root).acquire()
 
     def _parse_ckpt_path(self) -> None:
         """Check ``--ckpt_path`` before anything runs, then take the model's settings from it.
@@ -70,7 +114,7 @@ class DaggerCLI(LightningCLI):
         ckpt_path = config.get("ckpt_path")
         if ckpt_path == "last":
             root = config.trainer.default_root_dir or os.getcwd()
-            ckpt_path = Path(root) / CHECKPOINT_DIRNAME / "last.ckpt"
+            ckpt_path = Path(root) / CHECKPOINT_DIRNAME / LAST_CHECKPOINT
             if not ckpt_path.is_file():
                 return  # Lightning warns and starts afresh
         elif not ckpt_path or ckpt_path in ("best", "hpc", "registry"):
@@ -91,6 +135,11 @@ class DaggerCLI(LightningCLI):
         for callback in self.trainer.callbacks:
             if isinstance(callback, ModelCheckpoint) and callback.dirpath is None:
                 callback.dirpath = str(root / CHECKPOINT_DIRNAME)
+
+
+def _is_secondary_rank() -> bool:
+    """True in a DDP process other than the one the user started (Lightning sets these variables)."""
+    return any(int(os.environ.get(name, "0") or 0) > 0 for name in ("RANK", "LOCAL_RANK", "NODE_RANK"))
 
 
 def _resolve_model_name(argv: list[str]) -> list[str]:
@@ -121,7 +170,8 @@ def main(argv: list[str] | None = None) -> None:
     if argv and argv[0] in EXTRA_COMMANDS:
         sys.exit(_extra_command(argv[0])(argv[1:]))
     if not argv or argv[0] in ("-h", "--help"):
-        print("Extra subcommands: " + "; ".join(f"{k}: {v}" for k, v in EXTRA_COMMANDS.items()))
+        print(top_level_help(program_name()))
+        return
     try:
         argv = _resolve_model_name(argv)
         if from_command_line:  # LightningCLI reads sys.argv itself and warns when also given args
@@ -153,6 +203,7 @@ def _run_lightning_cli(argv: list[str] | None) -> None:
         AggregatedDataModule,
         subclass_mode_model=True,
         args=argv,
+        parser_kwargs={"prog": program_name()},
         save_config_kwargs={"overwrite": True},
         trainer_defaults={
             # last.ckpt after every epoch; DAggerCallback writes best.ckpt by validation return.

@@ -18,6 +18,7 @@ POINTS = (
     "file-write",  # a data or checkpoint file is written but not yet renamed into place
     "episode-committed",  # an episode's shard is in the manifest; the rollout goes on
     "train-batch",  # a training batch has been stepped
+    "resume-point",  # a round's resume point is written; none of its episodes is driven yet
 )
 _hits: dict[str, int] = {}
 

@@ -29,12 +29,18 @@ from typing import Any
 
 import numpy as np
 
-from dagger_lightning.dagger.callback import HISTORY_FILE, HISTORY_VERSION
 from dagger_lightning.envs import PALETTE_NAMES
+from dagger_lightning.evaluation.intervals import (
+    difference,
+    interval,
+    iqm,
+    mean,
+    performance_profile,
+    probability_of_improvement,
+)
 from dagger_lightning.models import ARCHITECTURES
+from dagger_lightning.runfolder import EVALUATION_FILE, HISTORY_FILE, HISTORY_VERSION
 
-# What `sweep` (or a user) saves `evaluate --palette all --output` as, in a run folder.
-EVALUATION_FILE = "evaluation.json"
 # Policy class name -> short name, in the paper's order (the order of ARCHITECTURES).
 ARCHITECTURE_ORDER = {cls.__name__: short for short, cls in ARCHITECTURES.items()}
 REGULARISATION_ORDER = ("none", "weight decay", "dropout", "weight decay + dropout")
@@ -208,41 +214,108 @@ def table_2(runs: list[RunData]) -> list[str]:
     return [*lines, ""]
 
 
-def table_3(runs: list[RunData]) -> list[str]:
-    lines = ["## Table 3: return per architecture on normal and re-coloured tracks", ""]
-    evaluated = [r for r in runs if r.evaluation and "palettes" in r.evaluation]
-    if not evaluated:
-        return [*lines, "_No evaluations found: Table 3 needs `evaluate --ckpt_path RUN/checkpoints/best.ckpt "
-                        "--palette all --output RUN/evaluation.json` (`sweep` runs it)._", ""]  # fmt: skip
+def _evaluated_groups(runs: list[RunData]) -> tuple[list[str], dict[str, list[RunData]]]:
+    """Evaluated runs pooled by setting (one run per training seed), in the paper's order."""
     groups: dict[str, list[RunData]] = defaultdict(list)
-    for r in evaluated:
-        groups[r.label].append(r)
+    for r in runs:
+        if r.evaluation and "palettes" in r.evaluation:
+            groups[r.label].append(r)
     labels = sorted(
         groups, key=lambda k: (groups[k][0].method != "DAgger", _architecture_rank(groups[k][0].architecture), k)
     )
+    return labels, groups
+
+
+def _returns_per_run(group: list[RunData], palette: str) -> list[list[float]]:
+    """Each run's test returns on one palette (runs without that palette left out)."""
+    out = []
+    for r in group:
+        result = r.evaluation["palettes"].get(palette)
+        if result:
+            out.append([e["return"] for e in result["episodes"]])
+    return out
+
+
+def _seed_list(group: list[RunData]) -> str:
+    return ", ".join(str(r.history.get("dagger", {}).get("seed", "?")) for r in group)
+
+
+def table_3(runs: list[RunData]) -> list[str]:
+    lines = ["## Table 3: return per architecture on normal and re-coloured tracks", ""]
+    labels, groups = _evaluated_groups(runs)
+    if not labels:
+        return [*lines, "_No evaluations found: Table 3 needs `evaluate --ckpt_path RUN/checkpoints/best.ckpt "
+                        "--palette all --output RUN/evaluation.json` (`sweep` runs it)._", ""]  # fmt: skip
     rows = []
     for label in labels:
-        row = [label]
+        row = [label, f"{len(groups[label])} ({_seed_list(groups[label])})"]
         for palette in PALETTE_NAMES:
-            results = [r.evaluation["palettes"].get(palette) for r in groups[label]]
-            results = [x for x in results if x]
-            if not results:
+            per_run = _returns_per_run(groups[label], palette)
+            if not per_run:
                 row.append("—")
                 continue
-            returns = [e["return"] for x in results for e in x["episodes"]]
-            laps = sum(e["lap_finished"] for x in results for e in x["episodes"])
-            row.append(f"{np.mean(returns):.1f} ± {np.std(returns):.1f} ({len(returns)} ep, {laps} laps)")
+            laps = sum(e["lap_finished"] for r in groups[label] for e in r.evaluation["palettes"][palette]["episodes"])
+            episodes = sum(map(len, per_run))
+            row.append(f"{interval(per_run, mean)} · IQM {interval(per_run, iqm)} ({episodes} ep, {laps} laps)")
         rows.append(row)
-    lines += _table(["policy (best checkpoint)"] + list(PALETTE_NAMES), rows)
-    first = evaluated[0].evaluation["palettes"]
-    sample = next(iter(first.values()))
-    seeds = [e["seed"] for e in sample["episodes"]]
+    lines += _table(["policy (best checkpoint)", "runs (training seeds)"] + list(PALETTE_NAMES), rows)
+    seeds = sorted({e["seed"] for r in groups[labels[0]] for x in r.evaluation["palettes"].values()
+                    for e in x["episodes"]})  # fmt: skip
     lines += [
         "",
-        f"Each cell: mean ± std of the return over the episodes (test env seeds {seeds[0]}-{seeds[-1]}, "
-        f"{len(seeds)} per palette and run, the same tracks on every palette), and laps completed; "
-        "`random` is domain randomisation of all colours.",
+        f"Each cell: the mean return [95% CI] and the interquartile mean [95% CI], pooled over the runs (one per "
+        f"training seed) and their test episodes (env seeds {seeds[0]}-{seeds[-1]}, the same tracks on every "
+        "palette); the intervals come from a two-level bootstrap (runs, then episodes; "
+        "`dagger_lightning/evaluation/intervals.py`), then episodes and laps completed. `random` is domain "
+        "randomisation of all colours; `color` and `color3` are CarRacingExtension's colour shifts.",
+        "",
     ]
+    return lines + _missing_seeds(labels, groups) + _significance(labels, groups)
+
+
+def _missing_seeds(labels: list[str], groups: dict[str, list[RunData]]) -> list[str]:
+    """Settings evaluated for fewer training seeds than the others, named with the seeds they lack."""
+    seeds = lambda group: {r.history.get("dagger", {}).get("seed") for r in group}  # noqa: E731
+    every = set().union(*(seeds(groups[k]) for k in labels))
+    missing = [f"{k}: seed {', '.join(str(s) for s in sorted(every - seeds(groups[k])))}"
+               for k in labels if seeds(groups[k]) != every]  # fmt: skip
+    return [f"Missing seeds: {'; '.join(missing)}.", ""] if missing else []
+
+
+def _significance(labels: list[str], groups: dict[str, list[RunData]]) -> list[str]:
+    """Each DAgger setting against the feed-forward CNN of the same regularisation, per palette, in words."""
+    baseline = {groups[k][0].regularisation: k for k in labels
+                if groups[k][0].architecture == "feedforward" and groups[k][0].method == "DAgger"}  # fmt: skip
+    lines = ["### Against the feed-forward CNN", ""]
+    rows, words = [], []
+    for label in labels:
+        first = groups[label][0]
+        ref = baseline.get(first.regularisation)
+        if ref is None or ref == label:
+            continue
+        row = [f"{label} vs {ref}"]
+        for palette in PALETTE_NAMES:
+            x, y = _returns_per_run(groups[label], palette), _returns_per_run(groups[ref], palette)
+            if not x or not y:
+                row.append("—")
+                continue
+            diff = difference(x, y)
+            poi = probability_of_improvement(np.concatenate(x), np.concatenate(y))
+            verdict = "significant" if diff.low > 0 or diff.high < 0 else "not significant"
+            row.append(f"{diff.value:+.1f} [{diff.low:+.1f}, {diff.high:+.1f}], P(X>Y) {poi:.2f}")
+            if verdict == "significant":
+                words.append(f"{label} {'beats' if diff.value > 0 else 'trails'} {ref} on {palette} "
+                             f"({diff.value:+.1f}, CI {diff.low:+.1f} to {diff.high:+.1f})")  # fmt: skip
+        rows.append(row)
+    if not rows:
+        return []
+    lines += _table(["comparison"] + list(PALETTE_NAMES), rows)
+    lines += ["", "Each cell: the difference of mean returns [95% CI] and the probability that an episode of the "
+              "first beats one of the second. A difference is significant where its interval excludes 0."]  # fmt: skip
+    if words:
+        lines += ["", "Significant: " + "; ".join(words) + ". Every other difference is within the noise."]
+    else:
+        lines += ["", "No difference is significant: every interval includes 0."]
     return [*lines, ""]
 
 
@@ -326,7 +399,25 @@ def _plots(runs: list[RunData], output: Path) -> list[str]:
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=7)
         written.append(_save(fig, output / "return_per_palette.png"))
+        written.append(_profiles(runs, output, plt))
     return written
+
+
+def _profiles(runs: list[RunData], output: Path, plt) -> Path:
+    """Performance profiles: the share of test episodes above each return, one panel per palette."""
+    labels, groups = _evaluated_groups(runs)
+    thresholds = np.linspace(-100, 1000, 221)
+    fig, axes = plt.subplots(1, len(PALETTE_NAMES), figsize=(3 * len(PALETTE_NAMES), 3), sharey=True)
+    for ax, palette in zip(axes, PALETTE_NAMES):
+        for label in labels:
+            per_run = _returns_per_run(groups[label], palette)
+            if per_run:
+                ax.plot(thresholds, performance_profile(np.concatenate(per_run), thresholds), label=label)
+        ax.set(title=palette, xlabel="return τ")
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("share of episodes with return > τ")
+    axes[-1].legend(fontsize=6)
+    return _save(fig, output / "performance_profiles.png")
 
 
 def _save(fig, path: Path) -> Path:

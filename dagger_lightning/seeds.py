@@ -3,13 +3,20 @@
 - test / evaluation: seeds below ``VALIDATION_BASE`` (``evaluate --seed 1000`` uses
   1000, 1001, ...); no training or validation rollout ever uses them;
 - validation: ``VALIDATION_BASE + i``, the same fixed episodes for every round and run;
+- development: ``DEVELOPMENT_BASE`` to ``TRAIN_BASE``: tracks for comparing recipes and
+  settings while tuning them (``evaluate --seed 900000``); a recipe is chosen on these,
+  and its test-seed figure is measured once, after;
 - training: ``TRAIN_BASE`` and up, one block per (run seed, round, rank).
+
+Test seeds are used for nothing but the final figures: no gain, recipe or
+checkpoint is chosen on them.
 """
 
 from __future__ import annotations
 
 TEST_BASE = 1000  # evaluate's default first test seed
 VALIDATION_BASE = 500_000
+DEVELOPMENT_BASE = 900_000
 TRAIN_BASE = 1_000_000
 # Sizes of the training blocks: at most this many episodes per rank and round,
 # ranks per round and rounds per run seed.
@@ -33,9 +40,10 @@ def training_seeds(run_seed: int, round_index: int, rank: int, count: int) -> li
 
 
 def check_test_seed(seed: int, episodes: int) -> None:
-    """Refuse evaluation seeds that overlap validation or training."""
-    if seed < 0 or seed + episodes > VALIDATION_BASE:
+    """Refuse evaluation seeds that overlap validation or training (test or development seeds only)."""
+    last = seed + episodes - 1
+    if not (0 <= seed and last < VALIDATION_BASE or DEVELOPMENT_BASE <= seed and last < TRAIN_BASE):
         raise ValueError(
-            f"Evaluation seeds {seed}..{seed + episodes - 1} leave the test range [0, {VALIDATION_BASE}); "
-            "validation and training use the seeds above it."
+            f"Evaluation seeds {seed}..{last} leave the test range [0, {VALIDATION_BASE}) and the development "
+            f"range [{DEVELOPMENT_BASE}, {TRAIN_BASE}); validation and training use the seeds between and above."
         )

@@ -6,9 +6,12 @@ and BC on all palettes, then writes the report::
 
     python -m dagger_lightning sweep --quick --output runs/paper-quick   # ~1 h on 2 CPU cores
     python -m dagger_lightning sweep --output runs/paper                 # the paper's protocol, for a GPU
-    python -m dagger_lightning sweep --quick --dagger.seed 1 --output runs/seed1   # any fit flag goes to every run
+    python -m dagger_lightning sweep --quick --seeds 0 1 2 --output runs/paper-quick  # 3 training seeds
+    python -m dagger_lightning sweep --quick --model.lr 3e-4 --output runs/lr   # any fit flag goes to every run
 
-Every run is a ``fit`` subprocess in ``OUTPUT/<architecture>-<regularisation>``.
+Every run is a ``fit`` subprocess in ``OUTPUT/<architecture>-<regularisation>``,
+or ``OUTPUT/seed<K>/<architecture>-<regularisation>`` with ``--seeds``; the
+report pools a setting's runs over the seeds.
 Running the sweep again continues it: finished runs are skipped, interrupted
 ones resume from their ``last.ckpt``, finished evaluations are kept. A failed
 run is reported and the others go on; the report marks what is missing.
@@ -24,17 +27,26 @@ import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from dagger_lightning.dagger.callback import CHECKPOINT_DIRNAME, HISTORY_FILE
 from dagger_lightning.envs import MAX_EPISODE_STEPS
-from dagger_lightning.report import EVALUATION_FILE, write_report
+from dagger_lightning.report import write_report
+from dagger_lightning.runfolder import (
+    BEST_CHECKPOINT,
+    CHECKPOINT_DIRNAME,
+    EVALUATION_FILE,
+    HISTORY_FILE,
+    LAST_CHECKPOINT,
+    RunLock,
+    RunLockedError,
+    atomic_write_bytes,
+)
 from dagger_lightning.seeds import TEST_BASE
 
 CONFIGS = Path(__file__).resolve().parent.parent / "configs"
 ARCHITECTURES = ("feedforward", "recurrent", "attention", "recurrent_attention")
 REGULARISATIONS = {"none": None, "weight_decay": "paper/weight_decay.yaml", "dropout": "paper/dropout.yaml"}
 BC_RUN = "feedforward-none-bc"
-# Test episodes per palette: the paper's evaluation was a handful of laps per track.
-EPISODES = {"quick": 3, "full": 20}
+# Test episodes per palette and run: enough for an interval in --quick, the field's 100 in full.
+EPISODES = {"quick": 20, "full": 100}
 
 
 @dataclass
@@ -42,7 +54,7 @@ class Run:
     """One ``fit`` of the sweep.
 
     Attributes:
-        name: folder name under the sweep's output.
+        name: folder name under the sweep's output (``seed<K>/...`` with several seeds).
         configs: config files, applied in order.
         flags: extra command-line flags.
         evaluate: evaluate its best checkpoint on every palette.
@@ -54,8 +66,18 @@ class Run:
     evaluate: bool = False
 
 
-def plan(quick: bool, architectures: tuple[str, ...] = ARCHITECTURES) -> list[Run]:
-    """The sweep's runs, in the order they run."""
+def plan(
+    quick: bool, architectures: tuple[str, ...] = ARCHITECTURES, seeds: tuple[int, ...] | None = None
+) -> list[Run]:
+    """The sweep's runs, in the order they run: every setting, then the next seed's."""
+    if seeds is not None:
+        runs = []
+        for seed in seeds:
+            for run in plan(quick, architectures):
+                run.name = f"seed{seed}/{run.name}"
+                run.flags = [*run.flags, "--dagger.seed", str(seed)]
+                runs.append(run)
+        return runs
     base = CONFIGS / "paper" / ("quick.yaml" if quick else "protocol.yaml")
     runs = []
     for architecture in architectures:
@@ -70,6 +92,18 @@ def plan(quick: bool, architectures: tuple[str, ...] = ARCHITECTURES) -> list[Ru
         bc.flags = ["--dagger.beta", "constant", "--dagger.beta_value", "1.0"]
         runs.append(bc)
     return runs
+
+
+WALL_TIME_FILE = "wall_time.json"
+
+
+def _add_wall_time(output: Path, seconds: float) -> float:
+    """Add this invocation's seconds to the sweep's total (a sweep may span sessions); the total."""
+    path = output / WALL_TIME_FILE
+    total = (json.loads(path.read_text())["seconds"] if path.is_file() else 0.0) + seconds
+    data = json.dumps({"seconds": round(total, 1)}).encode()
+    atomic_write_bytes(path, lambda f: f.write(data))
+    return total
 
 
 def _finished(folder: Path) -> bool:
@@ -87,9 +121,9 @@ def _fit_command(run: Run, folder: Path, extra: list[str]) -> list[str]:
         "--trainer.default_root_dir",
         str(folder),
         "--trainer.logger.init_args.name",
-        run.name,
+        run.name.replace("/", "-"),
     ]
-    if (folder / CHECKPOINT_DIRNAME / "last.ckpt").is_file():
+    if (folder / CHECKPOINT_DIRNAME / LAST_CHECKPOINT).is_file():
         command += ["--ckpt_path", "last"]
     return command
 
@@ -97,8 +131,8 @@ def _fit_command(run: Run, folder: Path, extra: list[str]) -> list[str]:
 def _evaluate_command(folder: Path, episodes: int, max_episode_steps: int) -> list[str]:
     return [
         sys.executable, "-m", "dagger_lightning", "evaluate",
-        "--ckpt_path", str(folder / CHECKPOINT_DIRNAME / "best.ckpt"),
-        "--palette", "all", "--episodes", str(episodes), "--seed", str(TEST_BASE), "--num_envs", "2",
+        "--ckpt_path", str(folder / CHECKPOINT_DIRNAME / BEST_CHECKPOINT),
+        "--palette", "all", "--episodes", str(episodes), "--seed", str(TEST_BASE),
         "--max_episode_steps", str(max_episode_steps), "--output", str(folder / EVALUATION_FILE), "--no_progress",
     ]  # fmt: skip
 
@@ -118,10 +152,21 @@ def sweep(
     max_episode_steps: int = MAX_EPISODE_STEPS,
     fit_flags: list[str] | None = None,
     dry_run: bool = False,
+    seeds: tuple[int, ...] | None = None,
 ) -> int:
-    """Run (or continue) the sweep in ``output``, then write the report; returns the exit status."""
+    """Run (or continue) the sweep in ``output``, then write the report; returns the exit status.
+
+    One sweep at a time writes ``output`` (a second is refused at once); each run's
+    ``fit`` locks its own folder.
+    """
     output.mkdir(parents=True, exist_ok=True)
-    runs = plan(quick, architectures)
+    with RunLock(output):
+        return _sweep(output, quick, architectures, episodes, max_episode_steps, fit_flags, dry_run, seeds)
+
+
+def _sweep(output, quick, architectures, episodes, max_episode_steps, fit_flags, dry_run, seeds) -> int:
+    runs = plan(quick, architectures, seeds)
+    sweep_start = time.perf_counter()
     failed = []
     for i, run in enumerate(runs, 1):
         folder = output / run.name
@@ -145,7 +190,10 @@ def sweep(
                 break
     if dry_run:
         return 0
-    report = write_report([output / run.name for run in runs if (output / run.name).is_dir()], output / "report")
+    wall = _add_wall_time(output, time.perf_counter() - sweep_start)
+    print(f"Sweep wall time so far: {wall / 60:.1f} min over all its invocations ({output / WALL_TIME_FILE}).")
+    folders = [output / run.name for run in runs if (output / run.name / HISTORY_FILE).is_file()]
+    report = write_report(folders, output / "report")
     print(f"Report: {report}")
     if failed:
         print(f"error: {len(failed)} step(s) failed: {', '.join(failed)}; run the sweep again to retry them.",
@@ -169,6 +217,9 @@ def main(argv: list[str] | None = None) -> int:
                         f"{EPISODES['full']} without)")  # fmt: skip
     parser.add_argument("--max_episode_steps", type=int, default=MAX_EPISODE_STEPS,
                         help="step cap of the test episodes (default: CarRacing's 1000)")  # fmt: skip
+    parser.add_argument("--seeds", type=int, nargs="+", default=None,
+                        help="training seeds: every setting once per seed, in OUTPUT/seed<K>/ (default: one run "
+                        "per setting, the config's seed)")  # fmt: skip
     parser.add_argument("--dry_run", action="store_true", help="print the commands without running them")
     parser.epilog = "Any other flag (e.g. --dagger.seed 1) is passed to every run's `fit`."
     args, fit_flags = parser.parse_known_args(argv)
@@ -183,6 +234,11 @@ def main(argv: list[str] | None = None) -> int:
     if output.exists() and not output.is_dir():
         print(f"error: --output {str(output)!r} is a file; pass a folder.", file=sys.stderr)
         return 2
-    return sweep(
-        output, args.quick, tuple(args.architectures), episodes, args.max_episode_steps, fit_flags, args.dry_run
-    )
+    try:
+        return sweep(
+            output, args.quick, tuple(args.architectures), episodes, args.max_episode_steps, fit_flags, args.dry_run,
+            tuple(args.seeds) if args.seeds else None,
+        )  # fmt: skip
+    except RunLockedError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2

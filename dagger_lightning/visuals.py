@@ -64,3 +64,16 @@ def write_video(frames: np.ndarray, path: str | Path, fps: int = 25) -> Path:
     else:
         imageio.mimsave(path, list(frames), fps=fps, macro_block_size=1)
     return path
+
+
+def frame_strip(frames: np.ndarray, path: str | Path, count: int = 6, scale: int = 2) -> Path:
+    """``count`` evenly spaced frames of an episode side by side, as one PNG; returns ``path``."""
+    import imageio.v2 as imageio
+
+    picks = np.linspace(0, len(frames) - 1, count).astype(int)
+    gap = np.full((frames.shape[1] * scale, 4, 3), 255, dtype=np.uint8)
+    row = [part for i in picks for part in (enlarge(frames[i], scale), gap)][:-1]
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    imageio.imwrite(path, np.concatenate(row, axis=1))
+    return path

@@ -18,7 +18,8 @@ def fit(tmp_path, *flags):
         (["--dagger.rounds", "0"], "dagger.rounds must be at least 1, got 0"),
         (["--dagger.beta", "constant", "--dagger.beta_value", "1.5"], "dagger.beta_value must be in [0, 1], got 1.5"),
         (["--dagger.episodes_per_round", "-3"], "dagger.episodes_per_round must be at least 1, got -3"),
-        (["--dagger.palette", "pink"], "valid palettes are: normal, green, purple, blue, random"),
+        (["--dagger.palette", "pink"], "valid palettes are: normal, green, purple, blue, random, color, color3"),
+        (["--model.augment", "[netrand, cutout]"], "'cutout'; valid augmentations: jitter, grayscale, netrand, shift"),
         (["--model.dropout", "1.5"], "dropout must be in [0, 1), got 1.5"),
         (["--dagger.no_such_key", "1"], "no_such_key"),
         (["--model", "TransformerPolicy"], "valid architectures are: feedforward (FeedForwardPolicy), recurrent"),
@@ -38,38 +39,25 @@ def test_help_lists_the_dagger_section():
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 0
     assert "--dagger.rounds" in done.stdout and "--dagger.beta" in done.stdout
+    assert done.stdout.startswith("usage: python -m dagger_lightning")
 
 
-def test_short_architecture_names_are_accepted(tmp_path):
-    done = fit(tmp_path, "--model", "recurrent_attention", "--print_config")
-    assert done.returncode == 0, done.stderr[-1500:]
-    assert "RecurrentAttentionPolicy" in done.stdout
+def test_model_help_names_the_augmentations_and_normalisations():
+    done = subprocess.run([sys.executable, "-m", "dagger_lightning", "fit", "--model", "feedforward", "--model.help",
+                           "FeedForwardPolicy"], capture_output=True, text=True, timeout=120)  # fmt: skip
+    assert done.returncode == 0, done.stderr[-1000:]
+    for name in ("--model.augment", "netrand", "grayscale", "shift", "--model.normalize", "frame"):
+        assert name in done.stdout, name
 
 
-def _checkpoint(path, architecture="feedforward", **hparams):
-    import lightning as L
+def test_top_level_help_lists_every_command(capsys):
+    from dagger_lightning.cli import main, program_name
 
-    from dagger_lightning.models import ARCHITECTURES
-
-    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, max_epochs=0)
-    trainer.strategy.connect(ARCHITECTURES[architecture](**hparams))
-    trainer.save_checkpoint(path)
-    return path
-
-
-@pytest.mark.parametrize(
-    "make, message",
-    [
-        (lambda p: _checkpoint(p, action_mode="steering-only"), "trained with --model.action_mode steering-only"),
-        (lambda p: _checkpoint(p, "attention"), "holds AttentionPolicy weights, but this run configures FeedForward"),
-        (lambda p: p.write_bytes(b"not a checkpoint") and p, "cannot be read as a PyTorch checkpoint"),
-        (lambda p: p, "does not exist"),
-    ],
-)
-def test_a_checkpoint_that_does_not_fit_the_run_is_refused_before_any_rollout(tmp_path, make, message):
-    ckpt = tmp_path / "other.ckpt"
-    make(ckpt)
-    done = fit(tmp_path, "--ckpt_path", str(ckpt))
-    assert done.returncode == 2
-    assert message in done.stderr and done.stderr.strip().splitlines()[-1].startswith("error:"), done.stderr[-1500:]
-    assert not (tmp_path / "run" / "data").exists()
+    assert program_name("/x/dagger_lightning/__main__.py") == "python -m dagger_lightning"
+    assert program_name("/venv/bin/dagger-lightning") == "dagger-lightning"
+    for argv in ([], ["--help"]):
+        main(argv)
+        out = capsys.readouterr().out
+        assert out.startswith("usage: ") and "COMMAND [--help]" in out.splitlines()[0]
+        commands = [line.split()[0] for line in out.split("commands:")[1].splitlines() if line.startswith("  ")]
+        assert commands == ["fit", "validate", "test", "predict", "evaluate", "report", "sweep"]

@@ -68,8 +68,10 @@ def test_wandb_offline_run_holds_the_round_keys(run):
     files = list((run / "wandb").glob("offline-run-*/run-*.wandb"))
     assert files, "no W&B offline run under the run folder"
     blob = files[0].read_bytes()
+    # The round metrics, and best.ckpt logged as a model artefact ("policy-<run id>").
     for key in ("dagger/round", "dagger/beta", "dagger/dataset_size", "dagger/return_mean",
-                "dagger/return_std", "dagger/learner_fraction", "dagger/expert_agreement", "train/loss"):  # fmt: skip
+                "dagger/return_std", "dagger/learner_fraction", "dagger/expert_agreement", "train/loss",
+                "policy-", "best.ckpt"):  # fmt: skip
         assert key.encode() in blob, key
 
 
@@ -184,3 +186,95 @@ def test_damaged_shard_is_named_before_training_uses_it(run, tmp_path):
     assert done.returncode == 2
     last = done.stderr.strip().splitlines()[-1]
     assert last.startswith("error: Data file") and frames.name in last and "fails its checksum" in last, last
+
+
+# -- epochs_per_round 2, as the shipped configs train (Lightning reloads loaders by epoch index) --
+TWO_EPOCHS = ["--dagger.epochs_per_round", "2"]
+
+
+@pytest.fixture(scope="module")
+def run_two_epochs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("dagger-e2")
+    fit(root, *TWO_EPOCHS)
+    return root
+
+
+def _same_run(root, reference):
+    assert AggregateStore(root / "data").checksum() == AggregateStore(reference / "data").checksum()
+    weights, dagger = _model_and_dagger_state(root)
+    ref_weights, ref_dagger = _model_and_dagger_state(reference)
+    assert dagger["history"] == ref_dagger["history"]
+    assert dagger["epochs"] == ref_dagger["epochs"]
+    assert all(torch.equal(weights[k], ref_weights[k]) for k in ref_weights)
+
+
+def test_two_epoch_rounds_resume_mid_round_and_at_the_resume_point(run_two_epochs, tmp_path):
+    # Two batches an epoch: batch 3 is the first of round 0's second epoch (a kill mid-round).
+    assert _killed_fit(tmp_path, "train-batch:3", *TWO_EPOCHS) == ["r000-k00-e0000", "r000-k00-e0001"]
+    # Resumed, then killed the moment round 1's resume point is written (the resumed process's first).
+    assert _killed_fit(tmp_path, "resume-point:1", *TWO_EPOCHS, "--ckpt_path", "last") == [
+        "r000-k00-e0000", "r000-k00-e0001"]  # fmt: skip
+    fit(tmp_path, *TWO_EPOCHS, "--ckpt_path", "last")
+    _same_run(tmp_path, run_two_epochs)
+
+
+def test_reinit_each_round_rolls_out_the_trained_policy(tmp_path):
+    # pi_1 mixes the expert with the learner trained on D_0: round 1's resume point (the
+    # weights its rollouts use) must hold round 0's trained weights, which best.ckpt saved.
+    assert _killed_fit(tmp_path, "resume-point:2", "--dagger.reinit_each_round", "true") == [
+        "r000-k00-e0000", "r000-k00-e0001"]  # fmt: skip
+    resume_point = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    trained = torch.load(tmp_path / "checkpoints" / "best.ckpt", weights_only=True)["state_dict"]
+    assert all(torch.equal(resume_point[k], trained[k]) for k in trained)
+    # Resumed, the round is collected with those weights and training restarts from fresh ones.
+    fit(tmp_path, "--dagger.reinit_each_round", "true", "--ckpt_path", "last")
+    final = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    assert not torch.equal(final["trunk.0.0.weight"], trained["trunk.0.0.weight"])
+
+
+def test_run_seed_decides_initialisation_and_batch_order(tmp_path):
+    # --dagger.seed alone used to leave seed_everything at the config's 0: same weights, same order.
+    initial = {}
+    for seed in (0, 1):
+        root = tmp_path / f"seed{seed}"
+        assert _killed_fit(root, "resume-point:1", "--dagger.seed", str(seed)) == []
+        initial[seed] = torch.load(root / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+        config = (root / "config.yaml").read_text()
+        assert f"seed_everything: {seed}\n" in config  # PL_GLOBAL_SEED: the datamodule's shuffling seed
+    assert not torch.equal(initial[0]["trunk.0.0.weight"], initial[1]["trunk.0.0.weight"])
+
+
+def test_closing_block_names_files_that_exist(run, tmp_path):
+    from dagger_lightning.closing import closing_block
+    from dagger_lightning.evaluation.evaluate import main as evaluate_main
+
+    folder = tmp_path / "run"
+    shutil.copytree(run, folder)
+    best = str(folder / "checkpoints" / "best.ckpt")
+    assert evaluate_main(["--ckpt_path", best, "--episodes", "2", "--max_episode_steps", "60", "--no_progress",
+                          "--output", str(folder / "evaluation.json")]) == 0  # fmt: skip
+    text, files = closing_block(folder, (880.0, 930.0))
+    assert "Learner" in text and "Expert" in text and "Expected (README) 880-930: this run is below" in text
+    assert f"wandb sync {sorted((folder / 'wandb').glob('offline-run-*'))[-1]}" in text  # the newest W&B run
+    assert {"best checkpoint", "video (first test track)", "report"} <= set(files)
+    for name, path in files.items():
+        assert path.is_file() and path.stat().st_size > 0, name
+        assert str(path) in text
+
+
+def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
+    from dagger_lightning.envs import make_env
+
+    fit(tmp_path, "--dagger.palette", "[normal, random]", "--model.augment", "[netrand, shift]",
+        "--model.normalize", "frame", "--dagger.episodes_per_round", "3")  # fmt: skip
+    store = AggregateStore(tmp_path / "data")
+    meta = np.concatenate([m for _, m in store.open()])
+    drawn = {int(s): p.decode() for s, p in zip(meta["seed"], meta["palette"])}
+    env = make_env(["normal", "random"])
+    assert drawn == {seed: env.reset(seed=seed)[1]["palette"] for seed in drawn}  # each episode's own draw
+    history = json.loads((tmp_path / "history.json").read_text())
+    assert history["dagger"]["palette"] == ["normal", "random"]
+    for record in history["rounds"]:  # validation reports each training palette on its own
+        assert {"return_normal", "return_random", "selection_score"} <= set(record)
+        assert record["selection_score"] == pytest.approx((record["return_normal"] + record["return_random"]) / 2)
+    assert history["hparams"]["augment"] == ["netrand", "shift"]

@@ -4,7 +4,7 @@ import pytest
 
 from dagger_lightning.envs import PALETTE_NAMES, PALETTES, check_palette, make_env
 
-HUD_ROWS = slice(84, 96)  # DESIGN.md: the HUD bar occupies rows 84-95
+HUD_ROWS = slice(84, 96)  # docs/design.md: the HUD bar occupies rows 84-95
 
 
 def _drive(env, seed, steps, actions_seed=0):
@@ -29,7 +29,7 @@ def test_normal_palette_matches_gymnasium_carracing():
     np.testing.assert_array_equal(ours[0], theirs[0])
 
 
-@pytest.mark.parametrize("palette", ["green", "purple", "blue", "random"])
+@pytest.mark.parametrize("palette", ["green", "purple", "blue", "random", "color", "color3"])
 def test_palette_changes_road_pixels_only(palette):
     frames_n, rewards_n, track_n = _drive(make_env("normal"), seed=11, steps=80)
     frames_p, rewards_p, track_p = _drive(make_env(palette), seed=11, steps=80)
@@ -37,7 +37,7 @@ def test_palette_changes_road_pixels_only(palette):
     np.testing.assert_array_equal(rewards_p, rewards_n)  # same episode
     np.testing.assert_array_equal(frames_p[:, HUD_ROWS], frames_n[:, HUD_ROWS])
     assert (frames_p != frames_n).any(axis=-1).mean() > 0.05
-    if palette != "random":
+    if palette in PALETTES:
         # Grass and background keep gymnasium's colours: pixels whose whole 5x5
         # neighbourhood is grass or background in the normal frame are unchanged.
         frame = frames_n[-1][:84].astype(int)
@@ -63,7 +63,61 @@ def test_random_palette_is_reproducible_and_varies_by_seed():
 
 
 def test_bad_palette_names_the_valid_ones():
-    with pytest.raises(ValueError, match="valid palettes are: normal, green, purple, blue, random"):
+    with pytest.raises(ValueError, match="valid palettes are: normal, green, purple, blue, random, color, color3"):
         make_env("pink")
+    with pytest.raises(ValueError, match="names a palette twice"):
+        make_env(["normal", "normal"])
+    with pytest.raises(ValueError, match="'pink'; valid palettes"):
+        make_env(["normal", "pink"])
     assert check_palette("blue") == "blue"
-    assert PALETTE_NAMES == ("normal", "green", "purple", "blue", "random")
+    assert PALETTE_NAMES == ("normal", "green", "purple", "blue", "random", "color", "color3")
+
+
+@pytest.mark.parametrize("palette,channels", [("color", 1), ("color3", 3)])
+def test_colour_shift_palettes_follow_the_published_definition(palette, channels):
+    # CarRacingExtension: gym 0.x's colours (x 255) plus one shift from U(-0.2, 0.2),
+    # a scalar (Color) or a 3-vector (Color3), added to road, background and grass, clipped.
+    env = make_env(palette)
+    base = PALETTES["normal"]
+    shifts = []
+    for seed in range(40):
+        env.reset(seed=seed)
+        car = env.unwrapped
+        shift = car.road_color - np.array(base.road)
+        assert np.all(np.abs(shift) <= 0.2 * 255)
+        assert len(set(np.round(shift, 9))) == (1 if channels == 1 else 3)
+        np.testing.assert_allclose(car.bg_color, np.clip(np.array(base.background) + shift, 0, 255))
+        np.testing.assert_allclose(car.grass_color, np.clip(np.array(base.grass) + shift, 0, 255))
+        shifts.append(shift[0])
+    assert min(shifts) < -0.1 * 255 and max(shifts) > 0.1 * 255  # spread over the interval
+    env.reset(seed=3)
+    first = env.unwrapped.road_color.copy()
+    env.reset(seed=4)
+    env.reset(seed=3)
+    np.testing.assert_array_equal(env.unwrapped.road_color, first)
+
+
+def test_a_mixture_draws_each_episodes_palette_from_its_seed():
+    env = make_env(["normal", "random", "purple"])
+    drawn = {seed: env.reset(seed=seed)[1]["palette"] for seed in range(30)}
+    assert set(drawn.values()) == {"normal", "random", "purple"}
+    for seed in (12, 3, 29, 3):  # the same whatever ran before: a resumed round draws the same
+        _, info = env.reset(seed=seed)
+        assert info["palette"] == drawn[seed]
+        single = make_env(info["palette"])
+        single.reset(seed=seed)
+        np.testing.assert_array_equal(env.unwrapped.road_color, single.unwrapped.road_color)
+        np.testing.assert_array_equal(env.unwrapped.bg_color, single.unwrapped.bg_color)
+    # A reset option drives one episode on another palette; the next goes back to the mixture.
+    _, info = env.reset(seed=12, options={"palette": "blue"})
+    assert info["palette"] == "blue" and tuple(env.unwrapped.road_color) == PALETTES["blue"].road
+    assert env.reset(seed=12)[1]["palette"] == drawn[12]
+
+
+def test_reset_reports_how_far_road_and_background_are_apart():
+    env = make_env("random")
+    for seed in range(5):
+        _, info = env.reset(seed=seed)
+        car = env.unwrapped
+        assert info["colour_gap"] == pytest.approx(np.abs(car.road_color - car.bg_color).max())
+    assert make_env("normal").reset(seed=0)[1]["colour_gap"] == 102.0

@@ -2,7 +2,9 @@ import json
 import subprocess
 import sys
 
-from dagger_lightning.evaluation.evaluate import evaluate, main
+import pytest
+
+from dagger_lightning.evaluation.evaluate import evaluate, main, summary_line
 
 
 def test_json_has_the_contract_fields(tmp_path):
@@ -13,7 +15,8 @@ def test_json_has_the_contract_fields(tmp_path):
     assert {"policy", "palette", "seed", "episodes", "mean_return", "std_return", "min_return"} <= set(result)
     assert result["palette"] == "purple" and result["seed"] == 1000
     assert [e["seed"] for e in result["episodes"]] == [1000, 1001]
-    assert set(result["episodes"][0]) == {"seed", "return", "length", "lap_finished"}
+    assert {"seed", "return", "length", "lap_finished"} <= set(result["episodes"][0])
+    assert result["episodes"][0]["palette"] == "purple"
 
 
 def test_palette_all_nests_every_palette(tmp_path):
@@ -21,7 +24,20 @@ def test_palette_all_nests_every_palette(tmp_path):
     assert main(["--palette", "all", "--episodes", "1", "--max_episode_steps", "50", "--output", str(out),
                  "--no_progress"]) == 0  # fmt: skip
     result = json.loads(out.read_text())
-    assert list(result["palettes"]) == ["normal", "green", "purple", "blue", "random"]
+    assert list(result["palettes"]) == ["normal", "green", "purple", "blue", "random", "color", "color3"]
+
+
+def test_ambiguous_random_draws_are_counted_not_dropped():
+    result = evaluate(policy="expert", palette="random", episodes=80, seed=1000, max_episode_steps=3, progress=False)
+    episodes = result["episodes"]
+    ambiguous = [e for e in episodes if e["colour_gap"] < 30]
+    assert 0 < len(ambiguous) < len(episodes) / 4  # ~2% of gymnasium's draws
+    amb = result["ambiguous"]
+    assert amb["episodes"] == len(ambiguous) and amb["share"] == len(ambiguous) / len(episodes)
+    clear = [e["return"] for e in episodes if e["colour_gap"] >= 30]
+    assert amb["mean_return_clear"] == pytest.approx(sum(clear) / len(clear), abs=1e-3)
+    assert result["mean_return"] == pytest.approx(sum(e["return"] for e in episodes) / len(episodes), abs=1e-3)
+    assert f"{len(ambiguous)}/80 episodes with road and background within 30" in summary_line(result)
 
 
 def test_quantised_expert_drives_a_lap():
@@ -63,6 +79,7 @@ def test_video_and_attention_pictures(tmp_path):
     )
     assert result["episodes"][0]["length"] == 30
     assert (tmp_path / "videos" / "normal_seed1000.mp4").stat().st_size > 1000
+    assert (tmp_path / "videos" / "normal_seed1000.png").stat().st_size > 1000  # the frame strip
     assert (tmp_path / "attention" / "normal_seed1000.png").read_bytes()[:4] == b"\x89PNG"
 
 
@@ -70,3 +87,13 @@ def test_fewer_episodes_than_envs(tmp_path):
     # An env of the vector env that gets no episode must still be reset before the others step.
     result = evaluate(policy="expert", episodes=1, num_envs=2, max_episode_steps=40, progress=False)
     assert [e["length"] for e in result["episodes"]] == [40]
+
+
+def test_wandb_flag_logs_the_results_as_a_table(tmp_path):
+    assert main(["--episodes", "1", "--max_episode_steps", "20", "--palette", "all", "--no_progress",
+                 "--wandb", str(tmp_path)]) == 0  # fmt: skip
+    files = list(tmp_path.glob("wandb/offline-run-*/run-*.wandb"))
+    assert files, "no offline W&B run"
+    blob = files[0].read_bytes()
+    assert b"evaluate/results" in blob and b"table" in blob
+    assert b"evaluate/color3/mean_return" in blob

@@ -1,6 +1,7 @@
 """`sweep` and `report` from small real runs: every table and graph, missing runs, bad folders."""
 
 import json
+import shutil
 import subprocess
 import sys
 
@@ -48,7 +49,9 @@ def test_sweep_runs_every_setting_and_reports_every_table_and_graph(swept):
         assert (output / "report" / f"{png}.png").stat().st_size > 5000, png
         assert f"({png}.png)" in report
     evaluation = json.loads((output / "feedforward-none" / "evaluation.json").read_text())
-    assert list(evaluation["palettes"]) == ["normal", "green", "purple", "blue", "random"]
+    assert list(evaluation["palettes"]) == ["normal", "green", "purple", "blue", "random", "color", "color3"]
+    assert (output / "report" / "performance_profiles.png").stat().st_size > 5000
+    assert "Sweep wall time so far" in done.stdout and (output / "wall_time.json").is_file()
 
 
 def test_sweep_again_skips_what_is_finished(swept):
@@ -93,3 +96,44 @@ def test_runs_of_several_seeds_become_mean_and_std():
     assert _cell([1.0, 3.0]) == "2.000 ± 1.000 (n=2)"
     assert _cell([0.5], percent=True) == "50.0%"
     assert _cell([None, float("nan")]) == "—"
+
+
+def _seed_copy(source, target, seed, score):
+    """A copy of a run folder as if trained with another seed, every test return set to ``score``."""
+    shutil.copytree(source, target, ignore=shutil.ignore_patterns("wandb", "data", "checkpoints"))
+    history = json.loads((target / "history.json").read_text())
+    history["dagger"]["seed"] = seed
+    (target / "history.json").write_text(json.dumps(history))
+    if (target / "evaluation.json").is_file():
+        evaluation = json.loads((target / "evaluation.json").read_text())
+        for result in evaluation["palettes"].values():
+            for episode in result["episodes"]:
+                episode["return"] = score
+        (target / "evaluation.json").write_text(json.dumps(evaluation))
+
+
+def test_report_pools_seeds_with_intervals_and_names_a_missing_seed(swept, tmp_path):
+    output, _ = swept
+    _seed_copy(output / "feedforward-none", tmp_path / "seed0" / "feedforward-none", 0, 900.0)
+    _seed_copy(output / "feedforward-none", tmp_path / "seed1" / "feedforward-none", 1, 500.0)
+    _seed_copy(output / "feedforward-none-bc", tmp_path / "seed0" / "feedforward-none-bc", 0, 300.0)
+    assert report_main([str(tmp_path / "seed0"), str(tmp_path / "seed1"), "--output", str(tmp_path / "out")]) == 0
+    report = (tmp_path / "out" / "report.md").read_text()
+    table_3 = report.split("## Table 3")[1].split("## Graphs")[0]
+    dagger_row = next(line for line in table_3.splitlines() if line.startswith("| feedforward (none) |"))
+    # Both seeds' runs in one cell: the pooled mean of 900 and 500, its interval spanning both, 2 episodes.
+    assert "| 2 (0, 1) |" in dagger_row and "700.0 [500.0, 900.0]" in dagger_row and "(2 ep," in dagger_row
+    bc_row = next(line for line in table_3.splitlines() if line.startswith("| feedforward (none, BC) |"))
+    assert "| 1 (0) |" in bc_row and "300.0 [300.0, 300.0]" in bc_row
+    assert "Missing seeds: feedforward (none, BC): seed 1." in table_3
+    assert (tmp_path / "out" / "performance_profiles.png").stat().st_size > 5000
+
+
+def test_sweep_seeds_give_every_setting_a_folder_per_seed(tmp_path):
+    done = sweep(tmp_path, "--seeds", "0", "1", "--dry_run")
+    assert done.returncode == 0, done.stderr[-2000:]
+    fits = [line for line in done.stdout.splitlines() if " fit " in line]
+    assert len(fits) == 2 * 4  # 3 regularisations + BC, per seed
+    for seed in (0, 1):
+        mine = [line for line in fits if f"{tmp_path}/seed{seed}/" in line]
+        assert len(mine) == 4 and all(f"--dagger.seed {seed}" in line for line in mine)

@@ -3,7 +3,6 @@
 # L2 regularisation during DAgger, Xavier initialisation.
 # python -m dagger_lightning fit --config configs/paper/protocol.yaml --config configs/models/recurrent.yaml
 # Regularisation variants of its Table 1: --config configs/paper/weight_decay.yaml / dropout.yaml
-seed_everything: 0
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

@@ -2,8 +2,7 @@
 # for all 13 runs): steering-only classification into 20 buckets with the expert's
 # speed loop on the pedals, beta = 1 in round 0 and 0 after (the paper's pi_i),
 # Xavier init; 4 rounds x 3 epochs, 5 episodes of at most 600 steps per round,
-# 48x48 input (DESIGN.md: no loss in driving, 3x faster than 96).
-seed_everything: 0
+# 48x48 input (docs/design.md: no loss in driving, 3x faster than 96).
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

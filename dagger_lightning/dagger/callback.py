@@ -37,20 +37,26 @@ import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_info
 
-from dagger_lightning.dagger.rollout import make_vector_env, rollout, summarise
+from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.dagger.schedules import BetaSchedule
 from dagger_lightning.data.datamodule import AggregatedDataModule
-from dagger_lightning.data.store import atomic_write_bytes, remove_unfinished_writes
-from dagger_lightning.envs import MAX_EPISODE_STEPS, check_palette
+from dagger_lightning.envs import MAX_EPISODE_STEPS
+from dagger_lightning.envs.palettes import check_palettes
 from dagger_lightning.faults import crash_point
 from dagger_lightning.models.base import constructor_arguments
+from dagger_lightning.runfolder import (
+    BEST_CHECKPOINT,
+    CHECKPOINT_DIRNAME,
+    HISTORY_FILE,
+    HISTORY_VERSION,
+    LAST_CHECKPOINT,
+    MEDIA_DIRNAME,
+    atomic_write_bytes,
+    remove_unfinished_writes,
+)
 from dagger_lightning.seeds import training_seeds, validation_seeds
 from dagger_lightning.visuals import attention_figure, enlarge, write_video
 
-BEST_CHECKPOINT = "best.ckpt"
-# The run's metrics per DAgger round and per epoch, for `report` (rewritten atomically each epoch).
-HISTORY_FILE = "history.json"
-HISTORY_VERSION = 1
 # Epoch-level metrics copied from Lightning's logged values into history.json.
 _EPOCH_METRICS = {
     "train/loss_epoch": "train_loss",
@@ -58,7 +64,8 @@ _EPOCH_METRICS = {
     "val/acc_steer": "val_acc_steer",
     "val/acc_pedal": "val_acc_pedal",
 }
-CHECKPOINT_DIRNAME = "checkpoints"
+# Separates the reinitialisation's draws from the epochs' (both seeded from the run seed).
+_REINIT_STREAM = 0x5EED
 # Frames of the validation video shown in the attention figure.
 _ATTENTION_FRAMES = 4
 
@@ -77,8 +84,13 @@ class DAggerCallback(L.Callback):
         beta_value: beta of the ``constant`` schedule (1.0 = behaviour cloning).
         beta_decay: p of the ``exponential`` schedule, beta_i = p ** i.
         reinit_each_round: train from scratch each round instead of warm-starting.
-        num_envs: environments rolled out in parallel worker processes.
-        palette: the palette of training and validation rollouts.
+        num_envs: environments rolled out in parallel worker processes (default: one
+            per available core).
+        palette: the palette of training rollouts, or a list of them (``[normal, random]``):
+            each training episode's palette is then drawn from the list by its seed.
+        validation_palettes: the palettes validated on, each on its own
+            ``validation_episodes`` tracks (default: the training palettes). The best
+            checkpoint is the one with the highest mean of the per-palette mean returns.
         seed: run seed; with it the training episodes' env seeds and the mixing
             draws are fixed, so a run is reproducible.
         log_video: log a video of one validation episode per round.
@@ -95,8 +107,9 @@ class DAggerCallback(L.Callback):
         beta_value: float = 1.0,
         beta_decay: float = 0.5,
         reinit_each_round: bool = False,
-        num_envs: int = 1,
-        palette: str = "normal",
+        num_envs: int | None = None,
+        palette: str | list[str] = "normal",
+        validation_palettes: list[str] | None = None,
         seed: int = 0,
         log_video: bool = True,
     ) -> None:
@@ -106,7 +119,7 @@ class DAggerCallback(L.Callback):
             ("episodes_per_round", episodes_per_round, 1),
             ("max_episode_steps", max_episode_steps, 1),
             ("validation_episodes", validation_episodes, 1),
-            ("num_envs", num_envs, 1),
+            ("num_envs", default_num_envs(num_envs), 1),
             ("seed", seed, 0),
         ):
             if value < low:
@@ -118,8 +131,9 @@ class DAggerCallback(L.Callback):
         self.max_episode_steps = max_episode_steps
         self.validation_episodes = validation_episodes
         self.reinit_each_round = reinit_each_round
-        self.num_envs = num_envs
-        self.palette = check_palette(palette)
+        self.num_envs = default_num_envs(num_envs)
+        self.palettes = check_palettes(palette)
+        self.validation_palettes = check_palettes(validation_palettes or self.palettes)
         self.seed = seed
         self.log_video = log_video
         # Resumable state.
@@ -175,14 +189,44 @@ class DAggerCallback(L.Callback):
                 callback.last_model_path = path  # its own file: overwritten next epoch, not versioned
                 break
         else:
-            path = str(self.checkpoint_dir(trainer) / "last.ckpt")
+            path = str(self.checkpoint_dir(trainer) / LAST_CHECKPOINT)
         trainer.save_checkpoint(path, weights_only=False)  # the full state: a resume point
 
     def _vector_env(self):
         """The rollout envs, started once per fit (worker start-up costs seconds)."""
         if self._envs is None:
-            self._envs = make_vector_env(self.num_envs, self.palette, self.max_episode_steps)
+            self._envs = make_vector_env(self.num_envs, self.palettes, self.max_episode_steps)
         return self._envs
+
+    def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if trainer.is_global_zero:
+            self._log_best_checkpoint(trainer)
+
+    def _log_best_checkpoint(self, trainer: L.Trainer) -> None:
+        """best.ckpt as a W&B model artefact, with the run's settings and its validation score."""
+        from lightning.pytorch.loggers import WandbLogger
+
+        best = self.checkpoint_dir(trainer) / BEST_CHECKPOINT
+        loggers = [lg for lg in trainer.loggers if isinstance(lg, WandbLogger)]
+        if not best.is_file() or not loggers:
+            return
+        import wandb
+
+        history = json.loads((Path(trainer.default_root_dir) / HISTORY_FILE).read_text())
+        for logger in loggers:
+            artifact = wandb.Artifact(
+                f"policy-{logger.experiment.id}",
+                type="model",
+                description=f"{history['model']}: best validation score {self.best_return:.1f}",
+                metadata={
+                    "model": history["model"],
+                    "hparams": history["hparams"],
+                    "dagger": history["dagger"],
+                    "best_score": self.best_return,
+                },  # fmt: skip
+            )
+            artifact.add_file(str(best), name=BEST_CHECKPOINT)
+            logger.experiment.log_artifact(artifact, aliases=["best"])
 
     def teardown(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
         if self._envs is not None:
@@ -207,7 +251,8 @@ class DAggerCallback(L.Callback):
                 "beta": self.schedule.name,
                 "beta_value": self.schedule.value,
                 "beta_decay": self.schedule.decay,
-                "palette": self.palette,
+                "palette": list(self.palettes),
+                "validation_palettes": list(self.validation_palettes),
                 "seed": self.seed,
                 "devices": trainer.world_size,
             },
@@ -256,7 +301,7 @@ class DAggerCallback(L.Callback):
             store.keep_only(sorted(keep))
         trainer.strategy.barrier()
         if self.collecting is not None:
-            self._collect(trainer, pl_module, self.collecting, resumed=True)
+            self._next_round(trainer, pl_module, self.collecting, resumed=True)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         # The epoch's draws depend on (seed, epoch) only, not on what ran before in this process.
@@ -269,22 +314,40 @@ class DAggerCallback(L.Callback):
         crash_point("train-batch")
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        self._record_epoch(trainer)
         epoch = trainer.current_epoch + 1
-        record = {"epoch": float(trainer.current_epoch), "round": float(trainer.current_epoch // self.epochs_per_round)}
+        if epoch % self.epochs_per_round == 0:
+            self.end_of_round(trainer, pl_module, epoch // self.epochs_per_round - 1)
+        self._write_history(trainer, pl_module)
+
+    def end_of_round(self, trainer: L.Trainer, pl_module: L.LightningModule, i: int) -> None:
+        """DAgger once pi_i has trained on D_i (Ross et al. 2011, Algorithm 3.1):
+
+        1. validate pi_i on the validation tracks; keep it as best.ckpt if it scores best;
+        2. if rounds remain, roll out pi_{i+1} = beta_{i+1} * expert + (1 - beta_{i+1}) * pi_i,
+           let the expert label every visited state, and append them: D_{i+1} = D_i + D;
+           the loaders reload D_{i+1} before the next epoch.
+        """
+        self._validate(trainer, pl_module, i)
+        self._write_history(trainer, pl_module)  # before the rollouts, which a kill may cut short
+        if i + 1 < self.rounds and self.collected_rounds == i + 1:
+            self._next_round(trainer, pl_module, i + 1)
+
+    def _record_epoch(self, trainer: L.Trainer) -> None:
+        epoch = trainer.current_epoch
+        record = {"epoch": float(epoch), "round": float(epoch // self.epochs_per_round)}
         for key, name in _EPOCH_METRICS.items():
             if key in trainer.callback_metrics:
                 record[name] = float(trainer.callback_metrics[key])
         self.epochs.append(record)
-        if epoch % self.epochs_per_round:
-            self._write_history(trainer, pl_module)
-            return
-        finished_round = epoch // self.epochs_per_round - 1
-        self._validate(trainer, pl_module, finished_round)
-        self._write_history(trainer, pl_module)
-        if finished_round + 1 < self.rounds and self.collected_rounds == finished_round + 1:
-            if self.reinit_each_round:
-                self._reinitialise(trainer, pl_module)
-            self._collect(trainer, pl_module, finished_round + 1)
+
+    def _next_round(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int,
+                    resumed: bool = False) -> None:  # fmt: skip
+        """Collect round ``round_index`` with pi_i (the weights trained on D so far), then, with
+        ``reinit_each_round``, start the next training from fresh weights."""
+        self._collect(trainer, pl_module, round_index, resumed=resumed)
+        if self.reinit_each_round and round_index > 0:
+            self._reinitialise(trainer, pl_module, round_index)
 
     # -- the two rollouts of a round ---------------------------------------------------
     def _collect(
@@ -295,6 +358,7 @@ class DAggerCallback(L.Callback):
         if not resumed:  # the resume point: this round, these weights, nothing of it committed yet
             self.collecting = round_index
             self._save_resume_point(trainer)
+            crash_point("resume-point")
         beta = self.schedule(round_index)
         rank = trainer.global_rank
         store = self._datamodule(trainer).store
@@ -315,7 +379,6 @@ class DAggerCallback(L.Callback):
             beta=beta,
             mix_seed=(self.seed, round_index, rank),
             action_set=pl_module.action_set,
-            palette=self.palette,
             round_index=round_index,
             keep_frames=True,
             progress=f"round {round_index} rollouts (beta {beta:.2f})" if trainer.is_global_zero else None,
@@ -346,21 +409,30 @@ class DAggerCallback(L.Callback):
         )
 
     def _validate(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> None:
-        """Roll out the pure learner on the validation seeds; keep the best checkpoint."""
+        """Roll out the pure learner on the validation seeds of every validation palette; keep the best.
+
+        The score is the mean of the per-palette mean returns, so a checkpoint that
+        holds one palette and loses another does not win.
+        """
         start = time.perf_counter()
-        results = rollout(
-            self._vector_env(),
-            validation_seeds(self.validation_episodes),
-            policy=pl_module,
-            beta=0.0,
-            video_episodes=1 if self.log_video else 0,
-            progress=f"round {round_index} validation" if trainer.is_global_zero else None,
-        )
+        per_palette = {}
+        for i, palette in enumerate(self.validation_palettes):
+            per_palette[palette] = rollout(
+                self._vector_env(),
+                validation_seeds(self.validation_episodes),
+                policy=pl_module,
+                beta=0.0,
+                palette=palette,
+                video_episodes=1 if self.log_video and i == 0 else 0,
+                progress=f"round {round_index} validation ({palette})" if trainer.is_global_zero else None,
+            )
         self.timings["validation_s"] += time.perf_counter() - start
+        results = [r for palette_results in per_palette.values() for r in palette_results]
         stats = summarise(results)
-        improved = stats["return_mean"] > self.best_return
+        score = float(np.mean([summarise(r)["return_mean"] for r in per_palette.values()]))
+        improved = score > self.best_return
         if improved:
-            self.best_return = stats["return_mean"]
+            self.best_return = score
         record = {
             "dagger/round": round_index,
             "dagger/beta": self.schedule(round_index),
@@ -369,19 +441,24 @@ class DAggerCallback(L.Callback):
             "dagger/return_min": stats["return_min"],
             "dagger/lap_rate": stats["lap_rate"],
             "dagger/expert_agreement_val": stats["expert_agreement"],
+            "dagger/selection_score": score,
             "dagger/best_return": self.best_return,
             "dagger/dataset_size": len(self._datamodule(trainer).store),
         }
+        if len(per_palette) > 1:
+            for palette, palette_results in per_palette.items():
+                record[f"dagger/return_{palette}"] = summarise(palette_results)["return_mean"]
         self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
         self._log(trainer, record)
         if improved:
             trainer.save_checkpoint(self.checkpoint_dir(trainer) / BEST_CHECKPOINT, weights_only=False)
         if trainer.is_global_zero:
             self._log_media(trainer, pl_module, results[0].video, round_index)
+        by_palette = ", ".join(f"{p} {summarise(r)['return_mean']:.1f}" for p, r in per_palette.items())
         rank_zero_info(
             f"DAgger round {round_index} validation: return {stats['return_mean']:.1f} "
             f"+- {stats['return_std']:.1f} (min {stats['return_min']:.1f}) over "
-            f"{len(results)} episodes{' - new best' if improved else ''}."
+            f"{len(results)} episodes ({by_palette}){' - new best' if improved else ''}."
         )
 
     def _log_media(self, trainer: L.Trainer, pl_module: L.LightningModule, video, round_index: int) -> None:
@@ -390,7 +467,7 @@ class DAggerCallback(L.Callback):
         loggers = [lg for lg in trainer.loggers if isinstance(lg, WandbLogger)]
         if video is None or not loggers:
             return
-        media = Path(trainer.default_root_dir) / "media"
+        media = Path(trainer.default_root_dir) / MEDIA_DIRNAME
         path = write_video(enlarge(video[::2]), media / f"validation_round{round_index:02d}.mp4")
         for logger in loggers:
             logger.log_video(
@@ -407,9 +484,14 @@ class DAggerCallback(L.Callback):
             for logger in loggers:
                 logger.log_image("dagger/attention", [str(figure)], step=trainer.global_step)
 
-    def _reinitialise(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
-        for module in pl_module.modules():
-            if module is not pl_module and hasattr(module, "reset_parameters"):
-                module.reset_parameters()
-        pl_module._init_weights()
+    def _reinitialise(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> None:
+        """Fresh weights drawn from (seed, round) alone, so a resumed run draws the same ones."""
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(
+                int(np.random.SeedSequence([self.seed, round_index, _REINIT_STREAM]).generate_state(1)[0])
+            )
+            for module in pl_module.modules():
+                if module is not pl_module and hasattr(module, "reset_parameters"):
+                    module.reset_parameters()
+            pl_module._init_weights()
         trainer.strategy.setup_optimizers(trainer)

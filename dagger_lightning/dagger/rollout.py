@@ -60,12 +60,20 @@ class ExpertLabels(gym.Wrapper):
 
 @dataclass
 class EpisodeResult:
-    """Outcome of one rollout episode (the contract's per-episode JSON fields and more)."""
+    """Outcome of one rollout episode (the contract's per-episode JSON fields and more).
+
+    Attributes:
+        palette: the palette the episode was driven on (a mixture draws it per episode).
+        colour_gap: the largest per-channel difference between road and background,
+            0..255; below ``AMBIGUOUS_GAP`` the road is hard to see even for a person.
+    """
 
     seed: int
     episode_return: float
     length: int
     lap_finished: bool
+    palette: str = ""
+    colour_gap: float = float("nan")
     learner_steps: int = 0
     agreement_steps: int = 0
     compared_steps: int = 0
@@ -78,11 +86,13 @@ class EpisodeResult:
             "return": round(float(self.episode_return), 3),
             "length": self.length,
             "lap_finished": self.lap_finished,
+            "palette": self.palette,
+            "colour_gap": round(float(self.colour_gap), 1),
         }
 
 
 def env_factory(
-    palette: str,
+    palette: str | Sequence[str],
     max_episode_steps: int,
     render_observations: bool = True,
     render_mode: str | None = None,
@@ -104,19 +114,33 @@ def env_factory(
 
 def make_vector_env(
     num_envs: int,
-    palette: str,
+    palette: str | Sequence[str],
     max_episode_steps: int,
     render_observations: bool = True,
     render_mode: str | None = None,
     expert: ExpertConfig | None = None,
+    asynchronous: bool | None = None,
 ) -> gym.vector.VectorEnv:
-    """``num_envs`` labelled envs; worker processes when more than one."""
+    """``num_envs`` labelled envs: worker processes (``asynchronous``, the default for more
+    than one) or all in this process."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}.")
     fns = [env_factory(palette, max_episode_steps, render_observations, render_mode, expert)] * num_envs
-    if num_envs == 1:
+    if not (num_envs > 1 if asynchronous is None else asynchronous):
         return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
     return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED, context="spawn")
+
+
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity, not the machine's count)."""
+    if hasattr(os, "sched_getaffinity"):
+        return len(os.sched_getaffinity(0))
+    return os.cpu_count() or 1
+
+
+def default_num_envs(num_envs: int | None) -> int:
+    """``num_envs`` if given, else one env worker per available core."""
+    return available_cores() if num_envs is None else num_envs
 
 
 @contextmanager
@@ -132,13 +156,147 @@ def _inference_threads(envs: gym.vector.VectorEnv, policy: Policy | None):
         return
     import torch  # only the learner's process gets here, and it has torch already
 
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else (os.cpu_count() or 1)
+    cores = available_cores()
     before = torch.get_num_threads()
     torch.set_num_threads(max(1, cores - envs.num_envs))
     try:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+class _Episode:
+    """An episode being driven in one env slot: its draws, its counts and the frames it keeps."""
+
+    def __init__(self, index: int, seed: int, mix_base: list[int], palette: str, gap: float) -> None:
+        self.index = index
+        self.result = EpisodeResult(seed, 0.0, 0, False, palette=palette, colour_gap=gap)
+        # The per-step Bernoulli draws: the same whichever slot drives the episode.
+        self.rng = np.random.default_rng([*mix_base, seed])
+        self.frames: list[np.ndarray] = []
+        self.expert: list[np.ndarray] = []
+        self.learner: list[bool] = []
+        self.video: list[np.ndarray] = []
+
+
+@dataclass
+class _Recording:
+    """What a rollout keeps of its episodes, and whom it tells when one ends."""
+
+    keep_frames: bool
+    video_episodes: int
+    action_set: ActionSet
+    round_index: int
+    on_episode: Callable[[int, EpisodeResult], None] | None
+
+
+class _Slots:
+    """The vector env's slots: which episode each drives, and the queue of seeds still to start."""
+
+    def __init__(self, envs: gym.vector.VectorEnv, seeds: Sequence[int], mix_base: list[int], palette: str | None):
+        self.envs = envs
+        self.queue = list(enumerate(int(s) for s in seeds))
+        self.episodes: list[_Episode | None] = [None] * envs.num_envs
+        self.mix_base = mix_base
+        self.options = {} if palette is None else {"palette": palette}
+        self.results: dict[int, EpisodeResult] = {}
+
+    @property
+    def busy(self) -> bool:
+        return any(e is not None for e in self.episodes)
+
+    def start(self, slots: Sequence[int], first: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Start the next queued episodes in ``slots``: the new obs, the reset mask, the expert's actions.
+
+        Slots left without an episode are reset too (seedless): a finished env is
+        never stepped again without a reset, which Sync envs with autoreset
+        DISABLED refuse. The first call resets every env for the same reason.
+        """
+        n = self.envs.num_envs
+        mask = np.full(n, first)
+        seeds: list[int | None] = [None] * n
+        for slot in slots:
+            mask[slot] = True
+            self.episodes[slot] = None
+            if self.queue:
+                index, seeds[slot] = self.queue.pop(0)
+                self.episodes[slot] = _Episode(index, seeds[slot], self.mix_base, "", float("nan"))
+        obs, info = self.envs.reset(seed=seeds, options={**self.options, "reset_mask": mask})
+        for slot in slots:
+            episode = self.episodes[slot]
+            if episode is not None:
+                episode.result.palette = str(info["palette"][slot])
+                episode.result.colour_gap = float(info["colour_gap"][slot])
+                self.results[episode.index] = episode.result
+        return obs, mask, info["expert_action"].astype(np.float32)
+
+
+def _mixed_actions(
+    slots: _Slots,
+    obs: np.ndarray,
+    expert_actions: np.ndarray,
+    policy: Policy | None,
+    beta: float,
+    action_set: ActionSet,
+    expert_transform: Callable[[np.ndarray], np.ndarray] | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """One step of pi = beta * expert + (1 - beta) * learner for every slot.
+
+    Returns the actions to execute, who acted (True = expert) and, where the
+    learner ran, whether it picked the expert's classes.
+    """
+    expert_acts = np.array([e.rng.random() < beta if e is not None else True for e in slots.episodes])
+    actions = expert_actions.copy() if expert_transform is None else expert_transform(expert_actions)
+    if policy is None or beta >= 1.0:
+        return actions, expert_acts, None
+    learner_actions = policy.act(obs)
+    chosen = learner_actions.copy()
+    if not action_set.predicts_pedals:
+        chosen[:, 1:] = expert_actions[:, 1:]  # cruise control: the expert's speed loop
+    actions[~expert_acts] = chosen[~expert_acts]
+    # One vectorised encode per step for every env: does the learner pick the expert's classes?
+    agrees = (action_set.encode(learner_actions) == action_set.encode(expert_actions)).all(axis=1)
+    return actions, expert_acts, agrees
+
+
+def _observe(
+    episode: _Episode, obs: np.ndarray, expert_action: np.ndarray, expert_acted: bool, agrees, rec: _Recording
+) -> None:
+    """Keep what the episode needs of the state it is in, before the step."""
+    if rec.keep_frames:
+        episode.frames.append(np.array(obs))
+        episode.expert.append(expert_action)
+        episode.learner.append(not expert_acted)
+    if episode.index < rec.video_episodes:
+        episode.video.append(np.array(obs))
+    if agrees is not None:
+        episode.result.compared_steps += 1
+        episode.result.agreement_steps += int(agrees)
+        episode.result.learner_steps += int(not expert_acted)
+
+
+def _finish(episode: _Episode, lap_finished: bool, rec: _Recording) -> EpisodeResult:
+    """Close an episode: its result, with its labelled record and video if kept."""
+    result = episode.result
+    result.lap_finished = lap_finished
+    if rec.keep_frames:
+        result.record = EpisodeRecord.labelled(
+            frames=np.stack(episode.frames),
+            expert_actions=np.stack(episode.expert).astype(np.float32),
+            labels=rec.action_set.encode(np.stack(episode.expert)),
+            learner_acted=np.array(episode.learner, dtype=bool),
+            seed=result.seed,
+            palette=result.palette,
+            round=rec.round_index,
+            episode_return=result.episode_return,
+            lap_finished=lap_finished,
+        )
+    if episode.video:
+        result.video = np.stack(episode.video)
+    if rec.on_episode is not None:
+        rec.on_episode(episode.index, result)
+        result.record = None  # committed: memory holds only the episodes still driven
+    return result
 
 
 def rollout(
@@ -149,7 +307,7 @@ def rollout(
     beta: float,
     mix_seed: int | Sequence[int] = 0,
     action_set: ActionSet | None = None,
-    palette: str = "normal",
+    palette: str | None = None,
     round_index: int = 0,
     keep_frames: bool = False,
     video_episodes: int = 0,
@@ -166,7 +324,8 @@ def rollout(
         beta: probability that the expert acts at a step.
         mix_seed: seeds the per-step Bernoulli draws, with each episode's env seed.
         action_set: labels stored with frames (default: the policy's).
-        palette: recorded with the frames.
+        palette: drive every episode on this palette; None keeps the envs' own
+            (one palette, or a mixture drawn per episode).
         round_index: recorded with the frames.
         keep_frames: return an ``EpisodeRecord`` per episode (for the aggregate).
         video_episodes: keep the observed frames of the first N episodes (``video``).
@@ -185,119 +344,43 @@ def rollout(
     action_set = action_set or (policy.action_set if policy is not None else ActionSet())
     if not seeds:
         return []
-    n = envs.num_envs
-    queue = list(enumerate(seeds))
-    results: dict[int, EpisodeResult] = {}
-    slot_episode: list[int | None] = [None] * n
-    slot_rng: list[np.random.Generator | None] = [None] * n
-    base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
-    buffers: list[dict[str, list]] = [dict() for _ in range(n)]
-    bar = tqdm(
-        total=len(seeds),
-        desc=progress,
-        unit="ep",
-        leave=False,
-        disable=progress is None,
-    )
-
-    def start(slots: list[int], first: bool = False) -> tuple[np.ndarray, dict]:
-        # The first call resets every env, even those without an episode (fewer seeds
-        # than envs): an env that was never reset refuses to step.
-        mask = np.full(n, first)
-        seed_list: list[int | None] = [None] * n
-        for slot in slots:
-            if queue:
-                index, seed = queue.pop(0)
-                slot_episode[slot] = index
-                seed_list[slot] = int(seed)
-                results[index] = EpisodeResult(int(seed), 0.0, 0, False)
-                slot_rng[slot] = np.random.default_rng([*base, int(seed)])
-                buffers[slot] = {"frames": [], "expert": [], "learner": [], "video": []}
-                mask[slot] = True
-            else:
-                slot_episode[slot] = None
-        if not mask.any():
-            return None, None
-        return envs.reset(seed=seed_list, options={"reset_mask": mask})
-
-    with _inference_threads(envs, policy):
-        obs, info = start(list(range(n)), first=True)
-        expert_actions = info["expert_action"].astype(np.float32)
-        while any(e is not None for e in slot_episode):
-            active = np.array([e is not None for e in slot_episode])
-            learner_actions = None
-            if policy is not None and beta < 1.0:
-                learner_actions = policy.act(obs)
-            expert_acts = np.array([g.random() < beta if g is not None else True for g in slot_rng])
-            actions = expert_actions.copy() if expert_transform is None else expert_transform(expert_actions)
-            if learner_actions is not None:
-                chosen = learner_actions.copy()
-                if not action_set.predicts_pedals:
-                    chosen[:, 1:] = expert_actions[:, 1:]  # cruise control: the expert's speed loop
-                actions[~expert_acts] = chosen[~expert_acts]
-                # One vectorised encode per step for every env: does the learner pick the expert's classes?
-                agrees = (action_set.encode(learner_actions) == action_set.encode(expert_actions)).all(axis=1)
-            for slot in np.flatnonzero(active):
-                buf = buffers[slot]
-                result = results[slot_episode[slot]]
-                if keep_frames:
-                    buf["frames"].append(np.array(obs[slot]))
-                    buf["expert"].append(expert_actions[slot])
-                    buf["learner"].append(not expert_acts[slot])
-                if slot_episode[slot] < video_episodes:
-                    buf["video"].append(np.array(obs[slot]))
-                if learner_actions is not None:
-                    result.compared_steps += 1
-                    result.agreement_steps += int(agrees[slot])
-                    result.learner_steps += int(not expert_acts[slot])
+    mix_base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
+    slots = _Slots(envs, seeds, mix_base, palette)
+    rec = _Recording(keep_frames, video_episodes, action_set, round_index, on_episode)
+    with _inference_threads(envs, policy), tqdm(total=len(seeds), desc=progress, unit="ep", leave=False,
+                                                   disable=progress is None) as bar:  # fmt: skip
+        obs, _, expert_actions = slots.start(range(envs.num_envs), first=True)
+        while slots.busy:
+            actions, expert_acts, agrees = _mixed_actions(
+                slots, obs, expert_actions, policy, beta, action_set, expert_transform
+            )
+            for slot, episode in enumerate(slots.episodes):
+                if episode is not None:
+                    _observe(episode, obs[slot], expert_actions[slot], expert_acts[slot],
+                             None if agrees is None else agrees[slot], rec)  # fmt: skip
             obs, reward, terminated, truncated, info = envs.step(actions)
             expert_actions = info["expert_action"].astype(np.float32)
             finished = []
-            for slot in np.flatnonzero(active):
-                result = results[slot_episode[slot]]
-                result.episode_return += float(reward[slot])
-                result.length += 1
+            for slot, episode in enumerate(slots.episodes):
+                if episode is None:
+                    continue
+                episode.result.episode_return += float(reward[slot])
+                episode.result.length += 1
                 if terminated[slot] or truncated[slot]:
-                    result.lap_finished = bool(info["lap_finished"][slot])
-                    buf = buffers[slot]
-                    if keep_frames:
-                        frames = np.stack(buf["frames"])
-                        expert = np.stack(buf["expert"]).astype(np.float32)
-                        labels = np.full((len(frames), 2), -1, dtype=np.int64)
-                        encoded = action_set.encode(expert)
-                        labels[:, : encoded.shape[1]] = encoded
-                        result.record = EpisodeRecord(
-                            frames=frames,
-                            expert_actions=expert,
-                            labels=labels,
-                            learner_acted=np.array(buf["learner"], dtype=bool),
-                            seed=result.seed,
-                            palette=palette,
-                            round=round_index,
-                            episode_return=result.episode_return,
-                            lap_finished=result.lap_finished,
-                        )
-                    if buf.get("video"):
-                        result.video = np.stack(buf["video"])
-                    buffers[slot] = {}
-                    slot_rng[slot] = None
+                    _finish(episode, bool(info["lap_finished"][slot]), rec)
                     finished.append(slot)
                     bar.update(1)
-                    if on_episode is not None:
-                        on_episode(slot_episode[slot], result)
-                        result.record = None
             if finished:
-                new_obs, new_info = start(finished)
-                if new_obs is not None:
-                    restarted = new_info["_expert_action"] if "_expert_action" in new_info else np.ones(n, bool)
-                    obs = np.where(restarted[:, None, None, None], new_obs, obs)
-                    expert_actions = np.where(
-                        restarted[:, None],
-                        new_info["expert_action"].astype(np.float32),
-                        expert_actions,
-                    )
-        bar.close()
-    return [results[i] for i in range(len(seeds))]
+                obs, expert_actions = _restart(slots, finished, obs, expert_actions)
+    return [slots.results[i] for i in range(len(seeds))]
+
+
+def _restart(slots: _Slots, finished: list[int], obs: np.ndarray, expert_actions: np.ndarray):
+    """Start the next episodes in the finished slots; the merged observations and expert actions."""
+    new_obs, restarted, new_expert = slots.start(finished)
+    obs = np.where(restarted[:, None, None, None], new_obs, obs)
+    expert_actions = np.where(restarted[:, None], new_expert, expert_actions)
+    return obs, expert_actions
 
 
 def summarise(results: list[EpisodeResult]) -> dict[str, float]:

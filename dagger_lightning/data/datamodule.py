@@ -21,8 +21,7 @@ import torch
 from torch.utils.data import DataLoader, Dataset, Sampler
 
 from dagger_lightning.data.store import AggregateStore
-
-DATA_DIRNAME = "data"
+from dagger_lightning.runfolder import DATA_DIRNAME
 
 
 class AggregateDataset(Dataset):
@@ -114,7 +113,9 @@ class AggregatedDataModule(L.LightningDataModule):
         data_dir: the store's folder; default ``<trainer.default_root_dir>/data``.
         batch_size: samples per batch.
         num_workers: DataLoader worker processes (0 loads in the main process).
-        val_every: every ``val_every``-th episode is held out for validation (>= 2).
+        val_every: every ``val_every``-th episode is held out of training for the
+            validation loss and accuracy (>= 2); 0 trains on all of D, as DAgger
+            specifies, and leaves model selection to the validation rollouts.
         seed: seed of the training order (epoch e's shuffle depends on it and e only);
             default: the ``seed_everything`` seed.
     """
@@ -132,8 +133,10 @@ class AggregatedDataModule(L.LightningDataModule):
             raise ValueError(f"batch_size must be at least 1, got {batch_size}.")
         if num_workers < 0:
             raise ValueError(f"num_workers must be at least 0, got {num_workers}.")
-        if val_every < 2:
-            raise ValueError(f"val_every must be at least 2, got {val_every}.")
+        if val_every < 2 and val_every != 0:
+            raise ValueError(
+                f"val_every must be 0 (train on all of D, no held-out episodes) or at least 2, got {val_every}."
+            )
         self.data_dir = data_dir
         self.batch_size = batch_size
         self.num_workers = num_workers
@@ -159,7 +162,10 @@ class AggregatedDataModule(L.LightningDataModule):
         change = np.ones(len(episodes), dtype=bool)
         change[1:] = episodes[1:] != episodes[:-1]
         ordinal = np.cumsum(change) - 1
-        held_out = ordinal % self.val_every == self.val_every - 1
+        if self.val_every == 0:
+            held_out = np.zeros(len(episodes), dtype=bool)
+        else:
+            held_out = ordinal % self.val_every == self.val_every - 1
         rows = np.arange(len(episodes))
         return arrays, rows[~held_out], rows[held_out]
 

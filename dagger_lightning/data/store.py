@@ -23,16 +23,14 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 import re
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
-from dagger_lightning.faults import crash_point
+from dagger_lightning.runfolder import atomic_write_bytes, remove_unfinished_writes
 
 MANIFEST_VERSION = 1
 META_DTYPE = np.dtype(
@@ -99,6 +97,13 @@ class EpisodeRecord:
     def __len__(self) -> int:
         return len(self.frames)
 
+    @classmethod
+    def labelled(cls, *, labels: np.ndarray, **fields: Any) -> EpisodeRecord:
+        """A record from an action set's labels (T, heads): padded to the store's two heads with -1."""
+        padded = np.full((len(labels), 2), -1, dtype=np.int64)
+        padded[:, : labels.shape[1]] = labels
+        return cls(labels=padded, **fields)
+
 
 def _sha256(path: Path) -> str:
     digest = hashlib.sha256()
@@ -138,36 +143,6 @@ def _write_frames(f, episodes: list[EpisodeRecord]) -> None:
     np.lib.format.write_array_header_1_0(f, header)
     for e in episodes:
         f.write(memoryview(np.ascontiguousarray(e.frames)).cast("B"))
-
-
-def _fsync_dir(path: Path) -> None:
-    fd = os.open(path, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: Path, write) -> None:
-    """Write a file through ``write(fileobj)`` so that it appears whole or not at all."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "wb") as f:
-            write(f)
-            f.flush()
-            os.fsync(f.fileno())
-        crash_point("file-write")
-        os.replace(tmp, path)
-        _fsync_dir(path.parent)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
-def remove_unfinished_writes(folder: Path, name: str = "*") -> None:
-    """Delete what ``atomic_write_bytes`` leaves when killed mid-write: ``.NAME.<random>.tmp`` files."""
-    for path in folder.glob(f".{name}.*.tmp"):
-        path.unlink(missing_ok=True)
 
 
 class AggregateStore:

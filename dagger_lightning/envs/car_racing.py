@@ -8,6 +8,7 @@ from the env's own RNG (which builds the track).
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import gymnasium as gym
@@ -16,10 +17,11 @@ from gymnasium.envs.box2d.car_racing import STATE_H, STATE_W, CarRacing
 
 from dagger_lightning.envs.fast_render import FastRenderMixin
 from dagger_lightning.envs.palettes import (
-    PALETTES,
-    RANDOM,
     check_palette,
-    draw_random_colours,
+    check_palettes,
+    choose_palette,
+    colour_gap,
+    palette_colours,
 )
 
 ENV_ID = "DaggerLightning/CarRacing-v0"
@@ -28,14 +30,22 @@ MAX_EPISODE_STEPS = 1000
 # Salt that separates the palette generator's stream from the track's; any
 # fixed value does, it only has to stay the same so a seed keeps its colours.
 _PALETTE_SEED_SALT = 0x9A1E77E
+# The same for the draw that picks an episode's palette from a mixture.
+_MIXTURE_SEED_SALT = 0x313C7E
 RENDERERS = ("fast", "gymnasium")
 
 
 class PaletteCarRacing(FastRenderMixin, CarRacing):
     """gymnasium's CarRacing with a palette, and optionally without observations.
 
+    ``reset`` reports the episode's palette and how far its road is from the
+    background (``info["palette"]``, ``info["colour_gap"]``); ``reset(options=
+    {"palette": name})`` drives one episode on another palette.
+
     Args:
-        palette: one of ``PALETTE_NAMES``; ``random`` redraws colours at every reset.
+        palette: one of ``PALETTE_NAMES``, or a list of them: each episode's palette
+            is then drawn from the list by its seed. Drawn palettes (``random``,
+            ``color``, ``color3``) draw new colours at every reset.
         render_observations: when False, ``step`` returns a black frame instead of
             rendering (rendering is ~98% of a step's cost). Physics, rewards and
             termination are unchanged; use it for policies that do not look, such as
@@ -48,7 +58,7 @@ class PaletteCarRacing(FastRenderMixin, CarRacing):
 
     def __init__(
         self,
-        palette: str = "normal",
+        palette: str | Sequence[str] = "normal",
         render_observations: bool = True,
         render_mode: str | None = None,
         renderer: str = "fast",
@@ -58,9 +68,11 @@ class PaletteCarRacing(FastRenderMixin, CarRacing):
         if renderer not in RENDERERS:
             raise ValueError(f"Unknown renderer {renderer!r}; valid renderers: {', '.join(RENDERERS)}.")
         self.renderer = renderer
-        self.palette = check_palette(palette)
+        self.palettes = check_palettes(palette)
+        self.palette = self.palettes[0]  # the current episode's
         self.render_observations = render_observations
         self._palette_rng = np.random.default_rng()
+        self._mixture_rng = np.random.default_rng()
         self._blank_frame = np.zeros((STATE_H, STATE_W, 3), dtype=np.uint8)
         super().__init__(
             render_mode=render_mode,
@@ -71,22 +83,21 @@ class PaletteCarRacing(FastRenderMixin, CarRacing):
         )
 
     def _init_colors(self) -> None:
-        if self.palette == RANDOM:
-            self.road_color, self.bg_color, self.grass_color = draw_random_colours(self._palette_rng)
-        else:
-            colours = PALETTES[self.palette]
-            self.road_color = np.array(colours.road)
-            self.bg_color = np.array(colours.background)
-            self.grass_color = np.array(colours.grass)
+        self.road_color, self.bg_color, self.grass_color = palette_colours(self.palette, self._palette_rng)
 
     def reset(
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is not None:
             self._palette_rng = np.random.default_rng([seed, _PALETTE_SEED_SALT])
-        if self.palette == RANDOM:
-            self._init_colors()
-        return super().reset(seed=seed, options=options)
+            self._mixture_rng = np.random.default_rng([seed, _MIXTURE_SEED_SALT])
+        chosen = (options or {}).get("palette")
+        self.palette = check_palette(chosen) if chosen is not None else choose_palette(self.palettes, self._mixture_rng)
+        self._init_colors()
+        obs, info = super().reset(seed=seed, options=options)
+        info["palette"] = self.palette
+        info["colour_gap"] = colour_gap(self.road_color, self.bg_color)
+        return obs, info
 
     def _render(self, mode: str):
         if mode == "state_pixels" and not self.render_observations:
@@ -100,7 +111,7 @@ gym.register(id=ENV_ID, entry_point=PaletteCarRacing, max_episode_steps=MAX_EPIS
 
 
 def make_env(
-    palette: str = "normal",
+    palette: str | Sequence[str] = "normal",
     seed: int | None = None,
     *,
     max_episode_steps: int = MAX_EPISODE_STEPS,
@@ -111,7 +122,7 @@ def make_env(
     """Make CarRacing with continuous actions ``[steer, gas, brake]``.
 
     Args:
-        palette: ``normal``, ``green``, ``purple``, ``blue`` or ``random``.
+        palette: a name of ``PALETTE_NAMES``, or a list of them (a per-episode mixture).
         seed: if given, the env is reset once with it, so later ``reset()`` calls
             continue a reproducible stream of tracks.
         max_episode_steps: truncation length (gymnasium's CarRacing-v3 uses 1000).
@@ -120,7 +131,7 @@ def make_env(
         render_mode: gymnasium's ``render_mode``, e.g. ``"rgb_array"`` for videos.
         renderer: ``fast`` (default; bit-identical frames) or ``gymnasium``.
     """
-    check_palette(palette)
+    palette = check_palettes(palette)
     if max_episode_steps < 1:
         raise ValueError(f"max_episode_steps must be at least 1, got {max_episode_steps}.")
     env = gym.make(

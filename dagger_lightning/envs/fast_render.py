@@ -13,7 +13,7 @@ indicators, the text and the final smoothscale are gymnasium's and pygame's own
 calls, so frames are bit-identical (``tests/test_fast_render.py`` checks whole
 episodes).
 
-Exactness traps (DESIGN.md): pygame's ``rotate_rad`` reduces the angle with
+Exactness traps (docs/design.md): pygame's ``rotate_rad`` reduces the angle with
 ``fmod(2 pi)`` and snaps angles within 1e-6 of a multiple of 90 degrees to exact
 rotations — ``_rotation`` reproduces both; and the contact listener rewrites a
 tile's colour in place when a wheel touches it, so the tiles' colour arrays are

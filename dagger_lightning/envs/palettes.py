@@ -5,11 +5,18 @@ The paper tests robustness by re-colouring the road ("green", "purple" and
 gymnasium's domain randomisation (the same distributions as
 ``CarRacing-v3(domain_randomize=True)``), but drawn from a generator of its own
 so that the seed still decides the track: palettes compare over the same tracks.
+``color`` and ``color3`` are the public colour-shift benchmark's perturbations
+(google/brain-tokyo-workshop, CarRacingExtension): gym 0.x's float colours plus
+one scalar, or one 3-vector, from U(-0.2, 0.2) per episode.
+
+A training run may name several palettes (``[normal, random]``): each
+episode's palette is then drawn from the list by its seed (``choose_palette``).
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import astuple, dataclass
 
 import numpy as np
 
@@ -44,7 +51,10 @@ PALETTES: dict[str, Palette] = {
     "blue": Palette((30, 60, 200), _GYM_BACKGROUND, _GYM_GRASS),
 }
 RANDOM = "random"
-PALETTE_NAMES: tuple[str, ...] = (*PALETTES, RANDOM)
+COLOR, COLOR3 = "color", "color3"
+# Palettes whose colours are drawn per episode from the episode's seed.
+DRAWN_PALETTES = (RANDOM, COLOR, COLOR3)
+PALETTE_NAMES: tuple[str, ...] = (*PALETTES, *DRAWN_PALETTES)
 
 # gymnasium 1.4 CarRacing._reinit_colors: road and background uniform in
 # [0, 210) per channel, grass = background + 20 in one random channel.
@@ -52,11 +62,60 @@ _RANDOM_COLOUR_HIGH = 210.0
 _RANDOM_GRASS_OFFSET = 20.0
 
 
+# CarRacingExtension's shift: U(-0.2, 0.2) on colours in [0, 1], i.e. +-51 on 0..255.
+_SHIFT_LIMIT = 0.2 * 255.0
+# Road and background closer than this in every channel read as "ambiguous" in
+# evaluation: about 2% of gymnasium's random draws (docs/design.md, measured 2026-12).
+AMBIGUOUS_GAP = 30.0
+
+
 def check_palette(name: str) -> str:
     """Return ``name`` if it is a palette, else raise ``ValueError`` listing them."""
     if name not in PALETTE_NAMES:
         raise ValueError(f"Unknown palette {name!r}; valid palettes are: {', '.join(PALETTE_NAMES)}.")
     return name
+
+
+def check_palettes(spec: str | Sequence[str]) -> tuple[str, ...]:
+    """One palette name or a list of them -> a tuple of checked, distinct names."""
+    names = (spec,) if isinstance(spec, str) else tuple(spec)
+    if not names:
+        raise ValueError(
+            f"A palette list must name at least one palette; valid palettes are: {', '.join(PALETTE_NAMES)}."
+        )
+    if len(set(names)) != len(names):
+        raise ValueError(f"Palette list {list(names)} names a palette twice; name each once.")
+    return tuple(check_palette(name) for name in names)
+
+
+def choose_palette(names: Sequence[str], rng: np.random.Generator) -> str:
+    """The palette of one episode of a mixture (uniform over ``names``)."""
+    return names[int(rng.integers(len(names)))] if len(names) > 1 else names[0]
+
+
+def palette_colours(name: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """(road, background, grass) of palette ``name``; drawn palettes draw from ``rng``."""
+    if name == RANDOM:
+        return draw_random_colours(rng)
+    if name in (COLOR, COLOR3):
+        return draw_shifted_colours(rng, channels=1 if name == COLOR else 3)
+    colours = PALETTES[name]
+    return np.array(colours.road), np.array(colours.background), np.array(colours.grass)
+
+
+def draw_shifted_colours(rng: np.random.Generator, channels: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """CarRacingExtension's Color (``channels=1``) and Color3 (``channels=3``).
+
+    One shift, a scalar or an RGB vector from U(-0.2, 0.2), is added to road,
+    background and grass alike, and the result clipped to the valid range.
+    """
+    shift = rng.uniform(-_SHIFT_LIMIT, _SHIFT_LIMIT, size=channels)
+    return tuple(np.clip(np.array(base, dtype=np.float64) + shift, 0.0, 255.0) for base in astuple(PALETTES["normal"]))
+
+
+def colour_gap(road: np.ndarray, background: np.ndarray) -> float:
+    """The largest per-channel difference between road and background (0..255)."""
+    return float(np.abs(np.asarray(road, dtype=np.float64) - np.asarray(background, dtype=np.float64)).max())
 
 
 def draw_random_colours(

@@ -3,7 +3,7 @@
 Episode i uses env seed ``seed + i``. The same command evaluates the expert
 (``--policy expert``; ``expert-pid`` is the plain PID variant), the quantised expert (``--policy expert-quantised``: the
 expert's action mapped to a class and back, the ceiling of any classifier) and
-any checkpoint (``--ckpt_path PATH``). The JSON follows DESIGN.md's contract;
+any checkpoint (``--ckpt_path PATH``). The JSON follows the contract in docs/design.md;
 ``--palette all`` nests one such object per palette under ``"palettes"``.
 """
 
@@ -20,11 +20,12 @@ from typing import Any
 import numpy as np
 
 from dagger_lightning.actions import MODES, ActionSet
-from dagger_lightning.dagger.rollout import make_vector_env, rollout, summarise
+from dagger_lightning.dagger.rollout import available_cores, default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, check_palette
+from dagger_lightning.envs.palettes import AMBIGUOUS_GAP
 from dagger_lightning.experts import ExpertConfig
 from dagger_lightning.seeds import TEST_BASE, check_test_seed
-from dagger_lightning.visuals import attention_figure, enlarge, write_video
+from dagger_lightning.visuals import attention_figure, enlarge, frame_strip, write_video
 
 POLICIES = ("expert", "expert-pid", "expert-quantised")
 
@@ -53,14 +54,17 @@ def evaluate(
     palette: str = "normal",
     episodes: int = 20,
     seed: int = TEST_BASE,
-    num_envs: int = 1,
+    num_envs: int | None = None,
     max_episode_steps: int = MAX_EPISODE_STEPS,
     action_set: ActionSet | None = None,
     video_dir: str | None = None,
     attention_dir: str | None = None,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Evaluate one policy on one palette; returns the contract's JSON object."""
+    """Evaluate one policy on one palette; returns the contract's JSON object.
+
+    ``num_envs`` None runs one env worker per available core.
+    """
     check_palette(palette)
     if episodes < 1:
         raise ValueError(f"--episodes must be at least 1, got {episodes}.")
@@ -84,7 +88,9 @@ def evaluate(
         raise ValueError(f"Unknown policy {policy!r}; valid policies: {', '.join(POLICIES)} (or --ckpt_path PATH).")
     wants_pixels = learner is not None or video_dir is not None
     seeds = [seed + i for i in range(episodes)]
-    envs = make_vector_env(num_envs, palette, max_episode_steps, render_observations=wants_pixels, expert=expert)
+    envs = make_vector_env(
+        default_num_envs(num_envs), palette, max_episode_steps, render_observations=wants_pixels, expert=expert
+    )
     start = time.perf_counter()
     try:
         results = rollout(
@@ -105,6 +111,7 @@ def evaluate(
     if video_dir:
         for r in results:
             write_video(enlarge(r.video), Path(video_dir) / f"{palette}_seed{r.seed}.mp4")
+            frame_strip(r.video, Path(video_dir) / f"{palette}_seed{r.seed}.png")
     if attention_dir:
         if learner is None or not hasattr(learner, "attention_maps"):
             raise ValueError(
@@ -129,29 +136,82 @@ def evaluate(
         "std_return": stats["return_std"],
         "min_return": stats["return_min"],
         "lap_rate": stats["lap_rate"],
+        "ambiguous": ambiguity(results),
         "steps_per_second": stats["steps"] / max(elapsed, 1e-9),
+    }
+
+
+def ambiguity(results) -> dict[str, Any]:
+    """How many episodes had a road nearly the colour of the background, and the return on the rest.
+
+    Such episodes are counted, never dropped: ``mean_return`` is over all of them.
+    """
+    clear = [r.episode_return for r in results if not r.colour_gap < AMBIGUOUS_GAP]
+    return {
+        "gap_below": AMBIGUOUS_GAP,
+        "episodes": len(results) - len(clear),
+        "share": (len(results) - len(clear)) / len(results),
+        "mean_return_clear": float(np.mean(clear)) if clear else None,
     }
 
 
 def summary_line(result: dict[str, Any]) -> str:
     n = len(result["episodes"])
     laps = sum(e["lap_finished"] for e in result["episodes"])
-    return (
+    line = (
         f"{result['policy']} on {result['palette']}: mean {result['mean_return']:.1f} "
         f"+- {result['std_return']:.1f}, min {result['min_return']:.1f}, laps {laps}/{n} "
         f"(seeds {result['seed']}-{result['seed'] + n - 1})"
     )
+    return line + _ambiguity_note(result)
+
+
+def _ambiguity_note(result: dict[str, Any]) -> str:
+    amb = result.get("ambiguous")
+    if not amb or not amb["episodes"]:
+        return ""
+    rest = "n/a" if amb["mean_return_clear"] is None else f"{amb['mean_return_clear']:.1f}"
+    return (
+        f"; {amb['episodes']}/{len(result['episodes'])} episodes with road and background within "
+        f"{amb['gap_below']:.0f} per channel, mean {rest} on the others"
+    )
 
 
 def markdown_table(results: dict[str, dict[str, Any]]) -> str:
-    lines = ["| palette | mean | std | min | laps |", "|---|---|---|---|---|"]
+    lines = ["| palette | mean | std | min | laps | ambiguous (mean on the others) |", "|---|---|---|---|---|---|"]
     for palette, r in results.items():
         laps = sum(e["lap_finished"] for e in r["episodes"])
         n = len(r["episodes"])
+        amb = r.get("ambiguous") or {"episodes": 0}
+        other = f" ({amb['mean_return_clear']:.1f})" if amb["episodes"] and amb["mean_return_clear"] is not None else ""
         lines.append(
-            f"| {palette} | {r['mean_return']:.1f} | {r['std_return']:.1f} | {r['min_return']:.1f} | {laps}/{n} |"
+            f"| {palette} | {r['mean_return']:.1f} | {r['std_return']:.1f} | {r['min_return']:.1f} | {laps}/{n} "
+            f"| {amb['episodes']}/{n}{other} |"
         )
     return "\n".join(lines)
+
+
+def log_to_wandb(results: dict[str, dict[str, Any]], folder: str) -> str:
+    """The per-palette results as a ``wandb.Table`` and the summary, in one W&B run; its folder."""
+    import os
+
+    import wandb
+
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    first = next(iter(results.values()))
+    config = {"policy": first["policy"], "seed": first["seed"], "episodes": len(first["episodes"])}
+    run = wandb.init(project="dagger_lightning", job_type="evaluate", dir=folder, config=config,
+                     mode=os.environ.get("WANDB_MODE", "offline"), name=f"evaluate {first['policy']}")  # fmt: skip
+    columns = ["palette", "mean", "std", "min", "laps", "episodes", "ambiguous"]
+    table = wandb.Table(columns=columns)
+    for palette, r in results.items():
+        laps = sum(e["lap_finished"] for e in r["episodes"])
+        amb = (r.get("ambiguous") or {}).get("episodes", 0)
+        table.add_data(palette, r["mean_return"], r["std_return"], r["min_return"], laps, len(r["episodes"]), amb)
+        run.summary[f"evaluate/{palette}/mean_return"] = r["mean_return"]
+    run.log({"evaluate/results": table})
+    run.finish()
+    return str(Path(run.dir).parent)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -181,8 +241,8 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument(
         "--num_envs",
         type=int,
-        default=1,
-        help="parallel environment processes (default 1)",
+        default=None,
+        help=f"parallel environment processes (default: one per available core, here {available_cores()})",
     )
     parser.add_argument(
         "--max_episode_steps",
@@ -201,8 +261,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=11,
         help="expert-quantised only: steering classes",
     )
+    parser.add_argument("--gas", type=float, nargs="+", default=[0.5], help="expert-quantised only: gas level(s)")
+    parser.add_argument("--brake", type=float, nargs="+", default=[0.4], help="expert-quantised only: brake level(s)")
     parser.add_argument("--output", default=None, help="write the JSON result to this file")
-    parser.add_argument("--video", default=None, metavar="DIR", help="write an mp4 per episode into DIR")
+    parser.add_argument(
+        "--video", default=None, metavar="DIR", help="write an mp4 and a frame strip (png) per episode into DIR"
+    )
     parser.add_argument(
         "--attention",
         default=None,
@@ -210,6 +274,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="attention checkpoints: overlays into DIR",
     )
     parser.add_argument("--no_progress", action="store_true", help="hide the progress bar")
+    parser.add_argument(
+        "--wandb",
+        default=None,
+        metavar="DIR",
+        help="log the results as a W&B table into a run under DIR (offline unless WANDB_MODE says otherwise)",
+    )
     return parser
 
 
@@ -228,7 +298,12 @@ def main(argv: list[str] | None = None) -> int:
     try:
         output = _check_output(args.output) if args.output else None
         palettes = list(PALETTE_NAMES) if args.palette == "all" else [check_palette(args.palette)]
-        action_set = ActionSet(mode=args.action_mode, steering_buckets=args.steering_buckets)
+        action_set = ActionSet(
+            mode=args.action_mode,
+            steering_buckets=args.steering_buckets,
+            gas=args.gas[0] if len(args.gas) == 1 else tuple(args.gas),
+            brake=args.brake[0] if len(args.brake) == 1 else tuple(args.brake),
+        )
         if args.ckpt_path is None and args.policy is None:
             args.policy = "expert"
         results = {}
@@ -252,6 +327,8 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     if len(palettes) > 1:
         print(markdown_table(results))
+    if args.wandb:
+        print(f"W&B run: {log_to_wandb(results, args.wandb)}")
     body = results[palettes[0]] if len(palettes) == 1 else {"palettes": results}
     if output is not None:
         tmp = output.with_name(f".{output.name}.tmp")

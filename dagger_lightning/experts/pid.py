@@ -14,7 +14,7 @@ keeps that structure and adds what makes it lap fast and never crash:
 
 Every action is a function of the simulator state alone (the car's pose,
 velocity, wheels and the track), so the expert can label any state a learner
-visits. Physics facts used here are in ``shared/DESIGN.md`` ("The expert").
+visits. Physics facts used here are in ``docs/design.md`` ("Facts").
 """
 
 from __future__ import annotations
@@ -31,13 +31,20 @@ TRACK_HALF_WIDTH = 40 / 6.0  # TRACK_WIDTH = 40 / SCALE, the half width of the r
 WHEELBASE = (WHEELPOS[0][1] - WHEELPOS[2][1]) * SIZE  # front to rear axle, 3.24 units
 REAR_AXLE_OFFSET = WHEELPOS[2][1] * SIZE  # rear axle along the hull's forward axis
 MAX_WHEEL_ANGLE = 0.4  # revolute joint limit of the front wheels, rad
-TOP_SPEED = 100.0  # the car saturates near 100 units/s (measured, DESIGN.md)
+TOP_SPEED = 100.0  # the car saturates near 100 units/s (measured, docs/design.md)
 LATERALS = ("pursuit", "pid")
 
 
 @dataclass(frozen=True)
 class ExpertConfig:
-    """Gains and limits of the expert; defaults were tuned on seeds 1000-1019.
+    """Gains and limits of the expert.
+
+    The defaults were tuned by an earlier session on seeds 1000-1019, which are
+    test seeds, before the rule that test seeds serve only the final figures
+    (``seeds.py``); that figure is in-sample. Re-checked unchanged (2026-12-13,
+    2 cores, ``evaluate --policy expert --episodes 100``): 929.7 +- 6.6 (min
+    906.1, 100/100 laps) on development seeds 900000-900099 and, out of sample,
+    929.9 +- 7.8 (min 890.0, 99/100 laps) on test seeds 20000-20099.
 
     Attributes:
         lateral: ``pursuit`` (pure pursuit on the racing line) or ``pid``.

@@ -27,6 +27,7 @@ from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
 from dagger_lightning.actions import FACTORISED, ActionSet
+from dagger_lightning.models.components.augment import build_augmentation
 
 FRAME_SIZE = 96  # CarRacing's observation is 96x96x3
 INITS = ("xavier", "kaiming")
@@ -34,6 +35,13 @@ CLASS_WEIGHTINGS = ("none", "inverse-sqrt")
 # Momentum of the running class counts behind ``class_weighting="inverse-sqrt"``.
 _COUNT_MOMENTUM = 0.99
 STAGES = ("train", "val")
+# Input normalisations. ``fixed``: (x - 0.5) / 0.25 for every frame. ``frame``: each
+# frame's channels standardised by their own mean and std, the std clamped at
+# _FRAME_MIN_STD: gymnasium's normal road and grass share R and B, and below the
+# clamp those channels would hold nothing but amplified tile noise (docs/design.md:
+# clamps 0.02 / 0.1 measured, 0.1 kept normal colours drivable).
+NORMALIZATIONS = ("fixed", "frame")
+_FRAME_MIN_STD = 0.1
 
 
 class PolicyModule(L.LightningModule):
@@ -43,10 +51,10 @@ class PolicyModule(L.LightningModule):
         action_mode: ``factorised`` (steering x pedal heads) or ``steering-only``.
         steering_buckets: number of steering classes (the paper used 20).
         steer_limit: steering of the outermost bucket, in (0, 1].
-        gas: gas pedal of the ``gas`` class.
-        brake: brake pedal of the ``brake`` class.
+        gas: gas pedal of the ``gas`` class, or a list of levels (one pedal class each).
+        brake: brake pedal of the ``brake`` class, or a list of levels.
         input_size: side the frame is resized to inside the model; 48 trains 3x
-            faster than 96 with no loss in driving (DESIGN.md).
+            faster than 96 with no loss in driving (docs/design.md).
         hidden: width of the fully connected layer before the heads.
         lr: AdamW learning rate.
         weight_decay: AdamW weight decay (the paper's L2 regularisation).
@@ -57,6 +65,12 @@ class PolicyModule(L.LightningModule):
             hard-steering classes count more).
         jitter: strength of batch-wise colour and brightness jitter in training
             (0 disables it); 0.2 shifts brightness by up to +-20%.
+        augment: training-only augmentations, applied in this order:
+            ``jitter`` (kornia colour jitter, hue included), ``grayscale``,
+            ``netrand`` (a fresh random 3x3 conv per batch, Lee et al. 2020),
+            ``shift`` (DrQ's random shift); e.g. ``[netrand, shift]``.
+        normalize: input normalisation, ``fixed`` ((x - 0.5) / 0.25) or ``frame``
+            (each frame's channels standardised by their own mean and std).
         channels_last: keep conv weights and inputs in channels-last memory
             format (often faster on GPUs with tensor cores; see bench/models.py
             for this machine). bf16 is the Trainer's ``--trainer.precision bf16-mixed``.
@@ -69,8 +83,8 @@ class PolicyModule(L.LightningModule):
         action_mode: str = FACTORISED,
         steering_buckets: int = 11,
         steer_limit: float = 1.0,
-        gas: float = 0.5,
-        brake: float = 0.4,
+        gas: float | list[float] = 0.5,
+        brake: float | list[float] = 0.4,
         input_size: int = 48,
         hidden: int = 256,
         lr: float = 1e-3,
@@ -79,6 +93,8 @@ class PolicyModule(L.LightningModule):
         init: str = "xavier",
         class_weighting: str = "none",
         jitter: float = 0.0,
+        augment: list[str] | None = None,
+        normalize: str = "fixed",
         channels_last: bool = False,
         compile: bool = False,
     ) -> None:
@@ -96,6 +112,9 @@ class PolicyModule(L.LightningModule):
                 f"lr must be > 0 and weight_decay, jitter >= 0, hidden >= 1; got lr={lr}, "
                 f"weight_decay={weight_decay}, jitter={jitter}, hidden={hidden}."
             )
+        if normalize not in NORMALIZATIONS:
+            raise ValueError(f"Unknown normalize {normalize!r}; valid: {', '.join(NORMALIZATIONS)}.")
+        self.augmentation = build_augmentation(augment or ())
         self.save_hyperparameters()
         self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
 
@@ -150,7 +169,12 @@ class PolicyModule(L.LightningModule):
         size = self.hparams.input_size
         if frames.shape[-1] != size:
             frames = F.interpolate(frames, size=(size, size), mode="area")
-        frames = (frames - 0.5) / 0.25
+        if self.hparams.get("normalize", "fixed") == "frame":
+            mean = frames.mean(dim=(2, 3), keepdim=True)
+            std = frames.std(dim=(2, 3), keepdim=True).clamp_min(_FRAME_MIN_STD)
+            frames = (frames - mean) / std
+        else:
+            frames = (frames - 0.5) / 0.25
         if self.hparams.channels_last:
             frames = frames.contiguous(memory_format=torch.channels_last)
         return frames
@@ -186,7 +210,11 @@ class PolicyModule(L.LightningModule):
 
     # -- training ------------------------------------------------------------------
     def augment(self, frames: torch.Tensor) -> torch.Tensor:
-        """Batch-wise colour and brightness jitter on float frames in [0, 1]."""
+        """Training augmentation of float frames in [0, 1]: ``jitter``, then the named ``augment`` list."""
+        return self.augmentation(self._jitter(frames))
+
+    def _jitter(self, frames: torch.Tensor) -> torch.Tensor:
+        """Batch-wise colour and brightness jitter (``--model.jitter``)."""
         strength = self.hparams.jitter
         if strength <= 0:
             return frames
@@ -196,9 +224,18 @@ class PolicyModule(L.LightningModule):
         return (frames * brightness + colour).clamp_(0.0, 1.0)
 
     def batch_frames(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
-        """The batch's uint8 frames as float [B, 3, H, W] in [0, 1], jittered in training."""
+        """The batch's uint8 frames as float [B, 3, H, W] in [0, 1], augmented in training.
+
+        Named augmentations run at the model's input size (resized first): at 48x48
+        they cost a quarter of what they cost on the 96x96 frame.
+        """
         frames = batch["frames"].permute(0, 3, 1, 2).float().div_(255.0)
-        return self.augment(frames) if stage == "train" else frames
+        if stage != "train":
+            return frames
+        if len(self.augmentation) and frames.shape[-1] != self.hparams.input_size:
+            size = self.hparams.input_size
+            frames = F.interpolate(frames, size=(size, size), mode="area")
+        return self.augment(frames)
 
     def log_loss(self, stage: str, loss: torch.Tensor) -> None:
         self.log(f"{stage}/loss", loss, on_step=stage == "train", on_epoch=True, prog_bar=True)

@@ -1,0 +1,40 @@
+# The robust recipe: drive the road whatever its colour (the robust-learners issue).
+# python -m dagger_lightning fit --config configs/robust.yaml
+# What makes it robust: half the training episodes under gymnasium's random colours (the
+# expert's labels ignore colour, so they stay right), each frame standardised by its own
+# channel statistics (normalize: frame), and kornia colour jitter with hue rotation.
+# The best checkpoint is chosen on 10 validation tracks per training palette.
+# Measured: see the README ("Robust learners") for the command, date, machine and figures.
+model:
+  class_path: dagger_lightning.models.FeedForwardPolicy
+  init_args:
+    input_size: 48
+    lr: 0.001
+    steering_buckets: 11
+    gas: 0.5
+    brake: 0.4
+    normalize: frame
+    augment: [jitter]
+data:
+  batch_size: 64
+  val_every: 10
+dagger:
+  rounds: 7
+  epochs_per_round: 2
+  episodes_per_round: 10
+  validation_episodes: 10
+  palette: [normal, random]
+  beta: exponential
+  beta_decay: 0.3
+  seed: 0
+trainer:
+  default_root_dir: runs/robust
+  accelerator: cpu
+  devices: 1
+  log_every_n_steps: 20
+  logger:
+    class_path: lightning.pytorch.loggers.WandbLogger
+    init_args:
+      project: dagger_lightning
+      name: robust
+      offline: true

@@ -1,0 +1,107 @@
+"""A run folder: the names of its files, how they are written, and who may write them.
+
+Layout of ``--trainer.default_root_dir``::
+
+    checkpoints/best.ckpt   the best validation return     checkpoints/last.ckpt  the resume point
+    data/                   the aggregate (data/store.py)   history.json           per-round metrics
+    evaluation.json         ``evaluate --palette all``      media/  wandb/         videos, W&B run
+    .lock                   held by the one process writing the folder
+
+Every file is written whole or not at all (``atomic_write_bytes``), and one
+process at a time writes a folder (``RunLock``). Everything above this module
+imports these names from here.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import os
+import tempfile
+from pathlib import Path
+
+from dagger_lightning.faults import crash_point
+
+CHECKPOINT_DIRNAME = "checkpoints"
+BEST_CHECKPOINT = "best.ckpt"
+LAST_CHECKPOINT = "last.ckpt"
+DATA_DIRNAME = "data"
+HISTORY_FILE = "history.json"
+HISTORY_VERSION = 1
+EVALUATION_FILE = "evaluation.json"
+MEDIA_DIRNAME = "media"
+LOCK_FILE = ".lock"
+
+
+def _fsync_dir(path: Path) -> None:
+    fd = os.open(path, os.O_RDONLY)
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: Path, write) -> None:
+    """Write a file through ``write(fileobj)`` so that it appears whole or not at all."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        with os.fdopen(fd, "wb") as f:
+            write(f)
+            f.flush()
+            os.fsync(f.fileno())
+        crash_point("file-write")
+        os.replace(tmp, path)
+        _fsync_dir(path.parent)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def remove_unfinished_writes(folder: Path, name: str = "*") -> None:
+    """Delete what ``atomic_write_bytes`` leaves when killed mid-write: ``.NAME.<random>.tmp`` files."""
+    for path in folder.glob(f".{name}.*.tmp"):
+        path.unlink(missing_ok=True)
+
+
+class RunLockedError(RuntimeError):
+    """Another process is writing the run folder."""
+
+
+class RunLock:
+    """An exclusive lock on a run folder, held for the life of the process that takes it.
+
+    An ``flock`` on ``FOLDER/.lock``: the kernel drops it when the process ends,
+    however it ends (SIGKILL included), so a crash never leaves a stale lock. The
+    file holds the holder's PID, so the refusal can name it.
+    """
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        self._fd: int | None = None
+
+    def acquire(self) -> RunLock:
+        self.folder.mkdir(parents=True, exist_ok=True)
+        fd = os.open(self.folder / LOCK_FILE, os.O_RDWR | os.O_CREAT, 0o644)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
+            os.close(fd)
+            raise RunLockedError(
+                f"The run folder {str(self.folder)!r} is in use by process {holder}; wait for it to end, "
+                "or pass another --trainer.default_root_dir."
+            ) from None
+        os.ftruncate(fd, 0)
+        os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)
+        self._fd = fd
+        return self
+
+    def release(self) -> None:
+        if self._fd is not None:
+            os.close(self._fd)  # closing the descriptor drops the flock
+            self._fd = None
+
+    def __enter__(self) -> RunLock:
+        return self.acquire()
+
+    def __exit__(self, *exc) -> None:
+        self.release()

@@ -1,0 +1,67 @@
+"""Training-only augmentations: shapes and dtype kept, pixels changed in training, no-ops in evaluation."""
+
+import pytest
+import torch
+
+from dagger_lightning.models import FeedForwardPolicy
+from dagger_lightning.models.components.augment import AUGMENTATIONS, build_augmentation
+
+
+def _batch(n=16):
+    generator = torch.Generator().manual_seed(0)
+    frames = torch.randint(0, 256, (n, 96, 96, 3), dtype=torch.uint8, generator=generator)
+    return {"frames": frames, "labels": torch.zeros(n, 2, dtype=torch.int64)}
+
+
+@pytest.mark.parametrize("name", list(AUGMENTATIONS))
+def test_each_augmentation_keeps_shape_and_dtype_and_changes_pixels(name):
+    torch.manual_seed(0)
+    frames = torch.rand(16, 3, 96, 96)
+    out = build_augmentation([name])(frames)
+    assert out.shape == frames.shape and out.dtype == frames.dtype
+    assert out.min() >= 0.0 and out.max() <= 1.0
+    changed = (out - frames).abs().amax(dim=(1, 2, 3)) > 1e-3
+    assert changed.any()  # each draws per frame: some frames change (and some may stay clean)
+
+
+@pytest.mark.parametrize("name", list(AUGMENTATIONS))
+def test_augmentation_runs_in_training_only(name):
+    policy = FeedForwardPolicy(augment=[name, "shift"] if name != "shift" else [name])
+    batch = _batch()
+    clean = policy.batch_frames(batch, "val")
+    torch.manual_seed(1)
+    assert torch.equal(policy.batch_frames(batch, "val"), clean)  # validation: untouched
+    trained = policy.batch_frames(batch, "train")  # augmented at the model's input size
+    resized = torch.nn.functional.interpolate(clean, size=(48, 48), mode="area")
+    assert trained.shape == resized.shape and trained.dtype == clean.dtype and not torch.equal(trained, resized)
+    policy.eval()
+    with torch.no_grad():  # act/forward never augment: two calls, the same logits
+        first = [t.clone() for t in policy(batch["frames"])]
+        second = policy(batch["frames"])
+    assert all(torch.equal(a, b) for a, b in zip(first, second))
+
+
+def test_unknown_or_repeated_augmentation_is_refused_in_one_sentence():
+    with pytest.raises(ValueError, match="'cutout'; valid augmentations: jitter, grayscale, netrand, shift"):
+        FeedForwardPolicy(augment=["cutout"])
+    with pytest.raises(ValueError, match="names one twice"):
+        FeedForwardPolicy(augment=["netrand", "netrand"])
+
+
+def test_random_convolution_draws_a_new_filter_each_batch():
+    frames = torch.rand(8, 3, 32, 32)
+    netrand = build_augmentation(["netrand"])
+    torch.manual_seed(0)
+    first = netrand(frames)
+    second = netrand(frames)
+    assert not torch.equal(first, second)
+
+
+def test_frame_normalisation_is_invariant_to_a_colour_shift_and_scale():
+    policy = FeedForwardPolicy(normalize="frame")
+    ramp = torch.linspace(0.1, 0.6, 96)  # smooth, so resizing keeps its spread above the std clamp
+    frames = ramp.view(1, 1, 1, 96) * torch.tensor([1.0, 1.2, 1.5]).view(1, 3, 1, 1) + ramp.view(1, 1, 96, 1) * 0.3
+    shifted = frames * torch.tensor([0.9, 1.1, 1.0]).view(1, 3, 1, 1) + 0.1
+    torch.testing.assert_close(policy.preprocess(frames), policy.preprocess(shifted), atol=1e-4, rtol=1e-4)
+    with pytest.raises(ValueError, match="valid: fixed, frame"):
+        FeedForwardPolicy(normalize="imagenet")

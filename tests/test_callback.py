@@ -1,0 +1,48 @@
+"""DAggerCallback's settings: palette lists checked in one sentence, env workers sized to the cores."""
+
+import pytest
+
+from dagger_lightning.dagger import rollout as rollout_module
+from dagger_lightning.dagger.callback import DAggerCallback
+from dagger_lightning.evaluation import evaluate as evaluate_module
+
+
+def test_palette_lists_are_checked():
+    with pytest.raises(ValueError, match="Unknown palette 'pink'; valid palettes are"):
+        DAggerCallback(palette=["normal", "pink"])
+    with pytest.raises(ValueError, match="names a palette twice"):
+        DAggerCallback(validation_palettes=["normal", "normal"])
+    callback = DAggerCallback(palette=["normal", "random"])
+    assert callback.palettes == ("normal", "random") and callback.validation_palettes == ("normal", "random")
+    assert DAggerCallback(palette="random", validation_palettes=["normal", "green"]).validation_palettes == (
+        "normal", "green")  # fmt: skip
+
+
+def test_env_workers_default_to_the_available_cores(monkeypatch):
+    monkeypatch.setattr(rollout_module.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
+    assert DAggerCallback().num_envs == 4
+    assert DAggerCallback(num_envs=1).num_envs == 1  # a config that sets a number keeps it
+    made = []
+    monkeypatch.setattr(evaluate_module, "make_vector_env", lambda n, *a, **k: made.append(n) or _Stop())
+    with pytest.raises(_Stopped):
+        evaluate_module.evaluate(policy="expert", episodes=1)
+    with pytest.raises(_Stopped):
+        evaluate_module.evaluate(policy="expert", episodes=1, num_envs=3)
+    assert made == [4, 3]
+    assert evaluate_module.build_parser().parse_args([]).num_envs is None  # the CLI leaves the choice to the cores
+
+
+class _Stopped(Exception):
+    pass
+
+
+class _Stop:
+    """A vector env stand-in that ends the evaluation at its first use."""
+
+    num_envs = 1
+
+    def reset(self, *args, **kwargs):
+        raise _Stopped
+
+    def close(self):
+        pass

@@ -63,9 +63,10 @@ def closing_block(run: Path, expected: tuple[float, float] | None = None) -> tup
         verdict = "typical" if inside else ("above the range" if result["mean_return"] > expected[1] else
                                             "below the range: a weak draw or a changed setup")  # fmt: skip
         lines.append(f"Expected (README) {expected[0]:.0f}-{expected[1]:.0f}: this run is {verdict}.")
-    lines += ["", *[f"{name:<26} {path}" for name, path in files.items()]]
+    width = max(len(name) for name in files) + 1
+    lines += ["", *[f"{name:<{width}} {path}" for name, path in files.items()]]
     if wandb_runs:
-        lines += ["", f"Upload the W&B run:        wandb sync {wandb_runs[-1]}"]
+        lines += ["", f"{'upload the W&B run':<{width}} wandb sync {wandb_runs[-1]}"]
     lines.append("=" * 72)
     return "\n".join(lines), files
 

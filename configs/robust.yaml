@@ -4,7 +4,10 @@
 # expert's labels ignore colour, so they stay right), each frame standardised by its own
 # channel statistics (normalize: frame), and kornia colour jitter with hue rotation.
 # The best checkpoint is chosen on 10 validation tracks per training palette.
-# Measured: see the README ("Robust learners") for the command, date, machine and figures.
+# Measured (2026-12-13, 2 cores, seed 0, one run; docs/results/robust.md): best.ckpt on test seeds,
+# `evaluate --ckpt_path runs/robust/checkpoints/best.ckpt --palette P --episodes 20 --seed 1000`
+# (40 episodes on normal): normal 917.8 (38/40 laps), green 918.1, purple 916.0, blue 910.7,
+# color 896.4, color3 912.1, random 872.4 (917.6 without its one road-coloured-like-grass draw).
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

@@ -18,6 +18,7 @@ brake 0.3-0.5 keep it at the expert's own score.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -71,12 +72,12 @@ class ActionSet:
             if not isinstance(value, (int, float)):
                 object.__setattr__(self, name, levels)  # a list from a config, kept as a sorted tuple
 
-    @property
+    @cached_property
     def gas_levels(self) -> tuple[float, ...]:
-        """The gas of each gas class, ascending."""
+        """The gas of each gas class, ascending (computed once: encode runs every rollout step)."""
         return _levels(self.gas)
 
-    @property
+    @cached_property
     def brake_levels(self) -> tuple[float, ...]:
         """The brake of each brake class, ascending."""
         return _levels(self.brake)

@@ -429,7 +429,8 @@ class DAggerCallback(L.Callback):
         self.timings["validation_s"] += time.perf_counter() - start
         results = [r for palette_results in per_palette.values() for r in palette_results]
         stats = summarise(results)
-        score = float(np.mean([summarise(r)["return_mean"] for r in per_palette.values()]))
+        palette_means = {palette: summarise(r)["return_mean"] for palette, r in per_palette.items()}
+        score = float(np.mean(list(palette_means.values())))
         improved = score > self.best_return
         if improved:
             self.best_return = score
@@ -446,15 +447,15 @@ class DAggerCallback(L.Callback):
             "dagger/dataset_size": len(self._datamodule(trainer).store),
         }
         if len(per_palette) > 1:
-            for palette, palette_results in per_palette.items():
-                record[f"dagger/return_{palette}"] = summarise(palette_results)["return_mean"]
+            for palette, palette_mean in palette_means.items():
+                record[f"dagger/return_{palette}"] = palette_mean
         self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
         self._log(trainer, record)
         if improved:
             trainer.save_checkpoint(self.checkpoint_dir(trainer) / BEST_CHECKPOINT, weights_only=False)
         if trainer.is_global_zero:
             self._log_media(trainer, pl_module, results[0].video, round_index)
-        by_palette = ", ".join(f"{p} {summarise(r)['return_mean']:.1f}" for p, r in per_palette.items())
+        by_palette = ", ".join(f"{p} {m:.1f}" for p, m in palette_means.items())
         rank_zero_info(
             f"DAgger round {round_index} validation: return {stats['return_mean']:.1f} "
             f"+- {stats['return_std']:.1f} (min {stats['return_min']:.1f}) over "

@@ -168,9 +168,9 @@ def _inference_threads(envs: gym.vector.VectorEnv, policy: Policy | None):
 class _Episode:
     """An episode being driven in one env slot: its draws, its counts and the frames it keeps."""
 
-    def __init__(self, index: int, seed: int, mix_base: list[int], palette: str, gap: float) -> None:
+    def __init__(self, index: int, seed: int, mix_base: list[int]) -> None:
         self.index = index
-        self.result = EpisodeResult(seed, 0.0, 0, False, palette=palette, colour_gap=gap)
+        self.result = EpisodeResult(seed, 0.0, 0, False)  # palette and colour gap come with the reset
         # The per-step Bernoulli draws: the same whichever slot drives the episode.
         self.rng = np.random.default_rng([*mix_base, seed])
         self.frames: list[np.ndarray] = []
@@ -220,7 +220,7 @@ class _Slots:
             self.episodes[slot] = None
             if self.queue:
                 index, seeds[slot] = self.queue.pop(0)
-                self.episodes[slot] = _Episode(index, seeds[slot], self.mix_base, "", float("nan"))
+                self.episodes[slot] = _Episode(index, seeds[slot], self.mix_base)
         obs, info = self.envs.reset(seed=seeds, options={**self.options, "reset_mask": mask})
         for slot in slots:
             episode = self.episodes[slot]
@@ -275,8 +275,8 @@ def _observe(
         episode.result.learner_steps += int(not expert_acted)
 
 
-def _finish(episode: _Episode, lap_finished: bool, rec: _Recording) -> EpisodeResult:
-    """Close an episode: its result, with its labelled record and video if kept."""
+def _finish(episode: _Episode, lap_finished: bool, rec: _Recording) -> None:
+    """Close an episode: complete its result, with its labelled record and video if kept."""
     result = episode.result
     result.lap_finished = lap_finished
     if rec.keep_frames:
@@ -296,7 +296,6 @@ def _finish(episode: _Episode, lap_finished: bool, rec: _Recording) -> EpisodeRe
     if rec.on_episode is not None:
         rec.on_episode(episode.index, result)
         result.record = None  # committed: memory holds only the episodes still driven
-    return result
 
 
 def rollout(

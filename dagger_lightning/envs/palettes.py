@@ -90,7 +90,7 @@ def check_palettes(spec: str | Sequence[str]) -> tuple[str, ...]:
 
 def choose_palette(names: Sequence[str], rng: np.random.Generator) -> str:
     """The palette of one episode of a mixture (uniform over ``names``)."""
-    return names[int(rng.integers(len(names)))] if len(names) > 1 else names[0]
+    return names[int(rng.integers(len(names)))]
 
 
 def palette_colours(name: str, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

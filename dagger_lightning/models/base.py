@@ -169,7 +169,7 @@ class PolicyModule(L.LightningModule):
         size = self.hparams.input_size
         if frames.shape[-1] != size:
             frames = F.interpolate(frames, size=(size, size), mode="area")
-        if self.hparams.get("normalize", "fixed") == "frame":
+        if self.hparams.normalize == "frame":
             mean = frames.mean(dim=(2, 3), keepdim=True)
             std = frames.std(dim=(2, 3), keepdim=True).clamp_min(_FRAME_MIN_STD)
             frames = (frames - mean) / std

@@ -55,10 +55,16 @@ class RandomConvolution(nn.Module):
 class RandomShift(nn.Module):
     """DrQ's random shift: replicate-pad by ~5% of the side, crop a random window of the input's size."""
 
+    def __init__(self) -> None:
+        super().__init__()
+        self._crops: dict[tuple[int, int], nn.Module] = {}  # one kornia crop per frame size, built once
+
     def forward(self, frames: torch.Tensor) -> torch.Tensor:
         size = tuple(frames.shape[-2:])
-        pad = max(1, round(_SHIFT_PAD_SHARE * size[0]))
-        return K.RandomCrop(size, padding=pad, padding_mode="replicate")(frames)
+        if size not in self._crops:
+            pad = max(1, round(_SHIFT_PAD_SHARE * size[0]))
+            self._crops[size] = K.RandomCrop(size, padding=pad, padding_mode="replicate")
+        return self._crops[size](frames)
 
 
 AUGMENTATIONS = {

@@ -22,8 +22,11 @@ $(STAMP): pyproject.toml
 # The README's expected range of the quickstart's test mean (see the README for where it comes from).
 QUICKSTART_EXPECTED := 880-930
 
+# A second `make run` continues (or, finished, re-evaluates) the first instead of refusing its folder.
+QUICKSTART_RESUME = $(if $(wildcard runs/quickstart/checkpoints/last.ckpt),--ckpt_path last,)
+
 run: install
-	$(PY) -m dagger_lightning fit --config configs/quickstart.yaml
+	$(PY) -m dagger_lightning fit --config configs/quickstart.yaml $(QUICKSTART_RESUME)
 	$(PY) -m dagger_lightning evaluate --ckpt_path runs/quickstart/checkpoints/best.ckpt \
 		--episodes 40 --seed 1000 --output runs/quickstart/evaluation.json
 	$(PY) -m dagger_lightning.closing runs/quickstart --expected $(QUICKSTART_EXPECTED)

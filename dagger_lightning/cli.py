@@ -13,6 +13,7 @@ experiments and the report.
 from __future__ import annotations
 
 import os
+import signal
 import sys
 import tempfile
 from pathlib import Path
@@ -135,6 +136,8 @@ class DaggerCLI(LightningCLI):
         for callback in self.trainer.callbacks:
             if isinstance(callback, ModelCheckpoint) and callback.dirpath is None:
                 callback.dirpath = str(root / CHECKPOINT_DIRNAME)
+            if isinstance(callback, DAggerCallback):  # before the run folder gets any data
+                callback.method.check(self.model)
 
 
 def _is_secondary_rank() -> bool:
@@ -167,6 +170,8 @@ def main(argv: list[str] | None = None) -> None:
     from_command_line = argv is None
     argv = sys.argv[1:] if argv is None else argv
     os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    if hasattr(signal, "SIGXFSZ"):  # past a file-size limit a write fails (one sentence) instead of killing us
+        signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     if argv and argv[0] in EXTRA_COMMANDS:
         sys.exit(_extra_command(argv[0])(argv[1:]))
     if not argv or argv[0] in ("-h", "--help"):

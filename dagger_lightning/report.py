@@ -9,6 +9,8 @@ wrote there (``evaluation.json``), and writes ``DIR/report.md`` with
 - Table 2: loss and accuracy over DAgger rounds with weight decay (L2);
 - Table 3: mean +- std return per architecture on every palette, with episode
   counts and seeds;
+- where runs of the DAgger variants (``--dagger.method``) are among them, their
+  label efficiency: test return against the expert labels spent;
 
 and PNG graphs beside it: loss and accuracy vs epoch, return vs DAgger round,
 DAgger vs behaviour cloning at equal labels, return per palette. A folder that
@@ -44,6 +46,9 @@ from dagger_lightning.runfolder import EVALUATION_FILE, HISTORY_FILE, HISTORY_VE
 # Policy class name -> short name, in the paper's order (the order of ARCHITECTURES).
 ARCHITECTURE_ORDER = {cls.__name__: short for short, cls in ARCHITECTURES.items()}
 REGULARISATION_ORDER = ("none", "weight decay", "dropout", "weight decay + dropout")
+# --dagger.method -> the name the tables print, in the order they list them (BC last).
+METHOD_NAMES = {"dagger": "DAgger", "hg-dagger": "HG-DAgger", "ensemble-dagger": "EnsembleDAgger", "smile": "SMILe"}
+METHOD_ORDER = (*METHOD_NAMES.values(), "BC")
 
 
 class ReportError(ValueError):
@@ -58,7 +63,8 @@ class RunData:
         folder: the run folder.
         architecture: short architecture name (``feedforward``, ...).
         regularisation: ``none``, ``weight decay``, ``dropout`` or both.
-        method: ``DAgger`` or ``BC`` (beta = 1 in every round).
+        method: ``DAgger``, a variant (``HG-DAgger``, ``EnsembleDAgger``, ``SMILe``:
+            ``--dagger.method``) or ``BC`` (beta = 1 in every round).
         history: the run's ``history.json``.
         evaluation: its ``evaluation.json`` (``--palette all``), if any.
     """
@@ -86,7 +92,8 @@ def _classify(history: dict[str, Any]) -> tuple[str, str, str]:
         parts.append("dropout")
     dagger = history.get("dagger", {})
     bc = dagger.get("beta") == "constant" and dagger.get("beta_value") == 1.0
-    return architecture, " + ".join(parts) or "none", "BC" if bc else "DAgger"
+    method = "BC" if bc else METHOD_NAMES.get(dagger.get("method", "dagger"), dagger.get("method"))
+    return architecture, " + ".join(parts) or "none", method
 
 
 def load_run(folder: Path) -> RunData:
@@ -320,6 +327,69 @@ def _significance(labels: list[str], groups: dict[str, list[RunData]]) -> list[s
 
 
 # -- graphs --------------------------------------------------------------------------
+def labels_of(run: RunData) -> int:
+    """The expert labels the whole run collected (older runs without counts: the aggregate's size)."""
+    counts = run.history.get("labels")
+    if counts:
+        return int(sum(c["labels"] for c in counts))
+    rounds = run.history.get("rounds", [])
+    return int(rounds[-1].get("dataset_size", 0)) if rounds else 0
+
+
+def best_checkpoint_labels(run: RunData) -> int:
+    """The labels best.ckpt trained on: those of the first round with the best validation score."""
+    rounds = run.history.get("rounds", [])
+    if not rounds:
+        return 0
+    scores = [h.get("selection_score", h["return_mean"]) for h in rounds]
+    best = rounds[int(np.argmax(scores))]  # the first of equal scores: a tie does not replace best.ckpt
+    return int(best.get("labels_total", best.get("dataset_size", 0)))
+
+
+def _normal_episodes(run: RunData) -> list[dict] | None:
+    """The run's test episodes on the normal palette (``evaluate --palette all`` or ``--palette normal``)."""
+    evaluation = run.evaluation or {}
+    if "palettes" in evaluation:
+        return (evaluation["palettes"].get("normal") or {}).get("episodes")
+    return evaluation.get("episodes") if evaluation.get("palette") == "normal" else None
+
+
+def _method_rank(run: RunData) -> tuple[int, str]:
+    return (METHOD_ORDER.index(run.method) if run.method in METHOD_ORDER else len(METHOD_ORDER), run.method)
+
+
+def label_efficiency(runs: list[RunData]) -> list[str]:
+    lines = ["## Label efficiency: test return against the expert labels spent", ""]
+    evaluated = sorted(((r, _normal_episodes(r)) for r in runs if _normal_episodes(r)),
+                       key=lambda x: (_method_rank(x[0]), labels_of(x[0])))  # fmt: skip
+    if not evaluated:
+        return [*lines, "_No evaluations on the normal palette found._", ""]
+    rows = []
+    for r, episodes in evaluated:
+        returns = np.array([e["return"] for e in episodes])
+        expert = sum(c["expert_steps"] for c in r.history.get("labels", [])) or None
+        rows.append([
+            r.method, r.architecture, r.folder.name, f"{best_checkpoint_labels(r):,}", f"{labels_of(r):,}",
+            f"{expert:,}" if expert is not None else "—", str(len(r.history.get("rounds", []))),
+            f"{returns.mean():.1f} ± {returns.std():.1f}", f"{returns.min():.1f}",
+            f"{sum(e['lap_finished'] for e in episodes)}/{len(episodes)}",
+        ])  # fmt: skip
+    seeds = sorted({e["seed"] for _, episodes in evaluated for e in episodes})
+    header = ["method", "architecture", "run", "labels (best checkpoint)", "labels (run)", "expert-driven steps",
+              "rounds", "test return (mean ± std)", "min", "laps"]  # fmt: skip
+    lines += _table(header, rows)
+    lines += [
+        "",
+        f"Best checkpoint of each run on the normal palette, test seeds {seeds[0]}-{seeds[-1]}. Labels: the "
+        "states the expert labelled into the aggregate (gated methods label only the states they query), up "
+        "to the round best.ckpt was saved after, and over the whole run; expert-driven: the steps the "
+        "expert's action was executed, over the whole run. The graph "
+        "`label_efficiency.png` gives each run's validation return after every round against the labels so far.",
+        "",
+    ]
+    return lines
+
+
 def _plots(runs: list[RunData], output: Path) -> list[str]:
     import matplotlib
 
@@ -372,18 +442,23 @@ def _plots(runs: list[RunData], output: Path) -> list[str]:
     pairs = [(a, group) for a, group in pairs if {r.method for r in group} >= {"DAgger", "BC"}]
     if pairs:
         fig, ax = plt.subplots(figsize=(6.5, 4))
+        tested = all(len(_test_returns(r)) == len(r.history.get("rounds", [])) > 0 for _, group in pairs for r in group)
         for arch, group in pairs:
-            for r in group:
-                rounds = r.history.get("rounds", [])
-                x = [h.get("dataset_size", h["round"]) for h in rounds]
-                marker = "o" if r.method == "DAgger" else "s"
-                means, stds = [h["return_mean"] for h in rounds], [h["return_std"] for h in rounds]
-                ax.errorbar(x, means, yerr=stds, capsize=3, marker=marker, label=f"{arch} {r.method}")
-        ax.set(xlabel="expert labels (states in the aggregate)", ylabel="validation return (mean ± std)",
+            for method in ("DAgger", "BC"):
+                runs_of = [r for r in group if r.method == method]
+                x, y, low, high = _labels_curve(runs_of, tested)
+                (line,) = ax.plot(x, y, marker="o" if method == "DAgger" else "s",
+                                  label=f"{arch} {method} ({len(runs_of)} run{'s' * (len(runs_of) > 1)})")  # fmt: skip
+                ax.fill_between(x, low, high, color=line.get_color(), alpha=0.2)
+        kind = "test return (mean, 95% CI over runs and episodes)" if tested else "validation return (mean, 95% CI)"
+        ax.set(xlabel="expert labels (states in the aggregate)", ylabel=kind,
                title="DAgger vs behaviour cloning at equal labels")  # fmt: skip
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)
         written.append(_save(fig, output / "dagger_vs_bc.png"))
+
+    if any(r.method not in ("DAgger", "BC") for r in runs):
+        written.append(_label_efficiency_plot(runs, output, plt))
 
     evaluated = [r for r in runs if r.evaluation and "palettes" in r.evaluation]
     if evaluated:
@@ -401,6 +476,48 @@ def _plots(runs: list[RunData], output: Path) -> list[str]:
         written.append(_save(fig, output / "return_per_palette.png"))
         written.append(_profiles(runs, output, plt))
     return written
+
+
+def _test_returns(run: RunData) -> dict[int, list[float]]:
+    """The run's test returns after each round (``--dagger.test_episodes``), by round."""
+    return {t["round"]: t["returns"] for t in run.history.get("test_returns", [])}
+
+
+def _labels_curve(runs: list[RunData], tested: bool):
+    """Per round, over the runs: mean labels, and the mean return with its two-level bootstrap
+    interval (test returns where every run has them, else the validation means, one per run)."""
+    depth = min(len(r.history.get("rounds", [])) for r in runs)
+    x, y, low, high = [], [], [], []
+    for i in range(depth):
+        records = [r.history["rounds"][i] for r in runs]
+        x.append(np.mean([h.get("labels_total", h.get("dataset_size", i)) for h in records]))
+        per_run = [_test_returns(r)[i] for r in runs] if tested else [[h["return_mean"]] for h in records]
+        ci = interval(per_run, mean)
+        y.append(ci.value)
+        low.append(ci.low)
+        high.append(ci.high)
+    return x, y, low, high
+
+
+def _label_efficiency_plot(runs: list[RunData], output: Path, plt) -> Path:
+    """Validation return after every round against the labels the policy trained on, one line per run;
+    the best checkpoint's test return (mean ± std) as a star at the labels it trained on."""
+    fig, ax = plt.subplots(figsize=(7, 4.5))
+    for r in sorted(runs, key=lambda r: (_method_rank(r), r.folder.name)):
+        rounds = r.history.get("rounds", [])
+        x = [h.get("labels_total", h.get("dataset_size", np.nan)) for h in rounds]
+        (line,) = ax.plot(x, [h["return_mean"] for h in rounds], marker="o", label=f"{r.method} ({r.folder.name})")
+        episodes = _normal_episodes(r)
+        if episodes:
+            returns = [e["return"] for e in episodes]
+            ax.errorbar([best_checkpoint_labels(r)], [np.mean(returns)], yerr=[np.std(returns)], marker="*", ms=12,
+                        capsize=3,
+                        color=line.get_color())  # fmt: skip
+    ax.set(xlabel="expert labels", ylabel="return (lines: validation; stars: test)",
+           title="Label efficiency of the DAgger variants")  # fmt: skip
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+    return _save(fig, output / "label_efficiency.png")
 
 
 def _profiles(runs: list[RunData], output: Path, plt) -> Path:
@@ -453,6 +570,8 @@ def write_report(folders: list[Path], output: Path) -> Path:
     plots = _plots(runs, output)
     lines = ["# dagger_lightning report", "", f"{len(runs)} runs.", ""]
     lines += table_1(runs) + table_2(runs) + table_3(runs)
+    if any(r.method not in ("DAgger", "BC") for r in runs):
+        lines += label_efficiency(runs)
     lines += ["## Graphs", ""] + [f"![{p.stem}]({p.name})" for p in plots] + [""]
     lines += _runs_section(runs)
     path = output / "report.md"

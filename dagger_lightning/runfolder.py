@@ -14,6 +14,7 @@ imports these names from here.
 
 from __future__ import annotations
 
+import errno
 import fcntl
 import os
 import tempfile
@@ -40,10 +41,29 @@ def _fsync_dir(path: Path) -> None:
         os.close(fd)
 
 
+# mkstemp makes its files 0600; a run's files get the mode open() would give them (0666 less the umask).
+_UMASK = os.umask(0)
+os.umask(_UMASK)
+_FILE_MODE = 0o666 & ~_UMASK
+# What a write fails with when the disk (or the quota, or RLIMIT_FSIZE) has no room left.
+_NO_SPACE = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
+
+
+class DiskFullError(RuntimeError):
+    """A file could not be written for lack of space; what was written before is intact."""
+
+
 def atomic_write_bytes(path: Path, write) -> None:
-    """Write a file through ``write(fileobj)`` so that it appears whole or not at all."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    """Write a file through ``write(fileobj)`` so that it appears whole or not at all.
+
+    Raises:
+        DiskFullError: no space was left; the old file, if any, is untouched and no
+            temporary file is left behind.
+    """
+    tmp = None
     try:
+        fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+        os.fchmod(fd, _FILE_MODE)
         with os.fdopen(fd, "wb") as f:
             write(f)
             f.flush()
@@ -51,8 +71,14 @@ def atomic_write_bytes(path: Path, write) -> None:
         crash_point("file-write")
         os.replace(tmp, path)
         _fsync_dir(path.parent)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
+    except BaseException as error:
+        if tmp is not None:
+            Path(tmp).unlink(missing_ok=True)
+        if isinstance(error, OSError) and error.errno in _NO_SPACE:
+            raise DiskFullError(
+                f"No space left to write {str(path)!r} ({error.strerror}); free space in {str(path.parent)!r} and "
+                "run the command again (fit with --ckpt_path last): everything written before is kept."
+            ) from error
         raise
 
 

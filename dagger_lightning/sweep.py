@@ -166,7 +166,6 @@ def sweep(
 
 def _sweep(output, quick, architectures, episodes, max_episode_steps, fit_flags, dry_run, seeds) -> int:
     runs = plan(quick, architectures, seeds)
-    sweep_start = time.perf_counter()
     failed = []
     for i, run in enumerate(runs, 1):
         folder = output / run.name
@@ -183,14 +182,16 @@ def _sweep(output, quick, architectures, episodes, max_episode_steps, fit_flags,
             start = time.perf_counter()
             print(f"[{i}/{len(runs)}] {run.name}: {kind} ...", flush=True)
             ok = _run(command, folder / "sweep.log")
+            elapsed = time.perf_counter() - start
+            _add_wall_time(output, elapsed)  # after every step: a sweep stopped mid-way keeps its time
             print(f"[{i}/{len(runs)}] {run.name}: {kind} {'done' if ok else 'FAILED'} "
-                  f"in {time.perf_counter() - start:.0f} s (log: {folder / 'sweep.log'})", flush=True)  # fmt: skip
+                  f"in {elapsed:.0f} s (log: {folder / 'sweep.log'})", flush=True)  # fmt: skip
             if not ok:
                 failed.append(f"{run.name} ({kind})")
                 break
     if dry_run:
         return 0
-    wall = _add_wall_time(output, time.perf_counter() - sweep_start)
+    wall = _add_wall_time(output, 0.0)
     print(f"Sweep wall time so far: {wall / 60:.1f} min over all its invocations ({output / WALL_TIME_FILE}).")
     folders = [output / run.name for run in runs if (output / run.name / HISTORY_FILE).is_file()]
     report = write_report(folders, output / "report")
@@ -220,7 +221,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
                         help="training seeds: every setting once per seed, in OUTPUT/seed<K>/ (default: one run "
                         "per setting, the config's seed)")  # fmt: skip
-    parser.add_argument("--dry_run", action="store_true", help="print the commands without running them")
+    parser.add_argument("--dry_run", "--dry-run", action="store_true", help="print the commands without running them")
     parser.epilog = "Any other flag (e.g. --dagger.seed 1) is passed to every run's `fit`."
     args, fit_flags = parser.parse_known_args(argv)
     if any(not flag.startswith("--") for flag in fit_flags[:1]):

@@ -24,6 +24,11 @@ def fit(tmp_path, *flags):
         (["--dagger.no_such_key", "1"], "no_such_key"),
         (["--model", "TransformerPolicy"], "valid architectures are: feedforward (FeedForwardPolicy), recurrent"),
         (["--trainer.default_root_dir", "/proc/dagger_run"], "'/proc/dagger_run' cannot be written"),
+        (
+            ["--dagger.method", "q-dagger"],
+            "Unknown dagger.method 'q-dagger'; valid: dagger, hg-dagger, ensemble-dagger",
+        ),
+        (["--dagger.method", "ensemble-dagger"], "needs a policy with several heads; set --model.ensemble 5"),
     ],
 )
 def test_bad_fit_input(tmp_path, flags, message):
@@ -39,6 +44,8 @@ def test_help_lists_the_dagger_section():
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 0
     assert "--dagger.rounds" in done.stdout and "--dagger.beta" in done.stdout
+    for flag in ("--dagger.method", "--dagger.hg_distance", "--dagger.ensemble_rate", "--dagger.smile_alpha"):
+        assert flag in done.stdout
     assert done.stdout.startswith("usage: python -m dagger_lightning")
 
 

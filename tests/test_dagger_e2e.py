@@ -278,3 +278,60 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
         assert {"return_normal", "return_random", "selection_score"} <= set(record)
         assert record["selection_score"] == pytest.approx((record["return_normal"] + record["return_random"]) / 2)
     assert history["hparams"]["augment"] == ["netrand", "shift"]
+
+
+def test_smile_survives_sigkill_and_counts_its_labels(tmp_path):
+    # Round 2 mixes the expert with the learners collected in rounds 1 and 2; round 1's
+    # snapshot lives in the callback's state, so a kill in round 2 must not lose it.
+    smile = ["--dagger.method", "smile", "--dagger.rounds", "3", "--dagger.max_episode_steps", "80",
+             "--dagger.test_episodes", "1"]  # fmt: skip
+    fit(tmp_path / "reference", *smile)
+    # Commits: round 0's episodes (1, 2), round 1's (3, 4), round 2's first (5).
+    names = _killed_fit(tmp_path / "run", "episode-committed:5", *smile)
+    assert names[-1] == "r002-k00-e0000" and len(names) == 5
+    fit(tmp_path / "run", *smile, "--ckpt_path", "last")
+    _same_run(tmp_path / "run", tmp_path / "reference")
+    history = json.loads((tmp_path / "run" / "history.json").read_text())
+    store = AggregateStore(tmp_path / "run" / "data")
+    assert history["dagger"]["method"] == "smile"
+    for entry in history["labels"]:
+        assert (entry["labels"], entry["expert_steps"]) == store.round_counts(entry["round"])
+    assert history["labels"][0]["labels"] == history["labels"][0]["expert_steps"]  # round 0: the demonstration
+    assert 0 < history["labels"][2]["expert_steps"] < history["labels"][2]["labels"]  # round 2: a mixture
+    assert [r["labels_total"] for r in history["rounds"]] == list(np.cumsum([e["labels"] for e in history["labels"]]))
+    # One test episode per round (test seed 1000), reported beside the validation return.
+    assert [t["round"] for t in history["test_returns"]] == [0, 1, 2]
+    for record, test in zip(history["rounds"], history["test_returns"]):
+        assert len(test["returns"]) == 1 and record["test_return_mean"] == pytest.approx(test["returns"][0])
+
+
+def test_full_disk_stops_with_one_sentence_and_resume_ends_as_the_uninterrupted_run(run, tmp_path):
+    # Writes in round 0: the resume point (1), episode 0's frames, meta and manifest (2-4), episode 1's (5-7).
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(tmp_path)]
+    env = {**os.environ, "DAGGER_LIGHTNING_DISK_FULL_AT": "file-write:6"}  # episode 1's meta
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 2
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: No space left to write '{tmp_path / 'data'}/r000-k00-e0001.meta.npy'"), last
+    assert "--ckpt_path last" in last and "Traceback" not in done.stderr
+    store = AggregateStore(tmp_path / "data")
+    store.verify()
+    assert [s["name"] for s in store.shards()] == ["r000-k00-e0000"]  # what was committed is kept, whole
+    assert not list((tmp_path / "data").glob(".*.tmp"))
+    fit(tmp_path, "--ckpt_path", "last")  # space freed
+    _same_run(tmp_path, run)
+
+
+def test_a_file_size_limit_is_one_sentence_and_leaves_nothing_half_written(tmp_path):
+    import resource
+
+    def limit():  # a real EFBIG: every file over 1 MB fails, the first being round 0's resume point
+        resource.setrlimit(resource.RLIMIT_FSIZE, (1_000_000, 1_000_000))
+
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(tmp_path),
+           "--trainer.logger", "false"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, preexec_fn=limit)
+    assert done.returncode == 2, done.stderr[-2000:]
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"error: No space left to write '{tmp_path / 'checkpoints' / 'last.ckpt'}'"), last
+    assert not list(tmp_path.rglob(".*.tmp")) and not (tmp_path / "checkpoints" / "last.ckpt").exists()

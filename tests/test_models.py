@@ -18,8 +18,9 @@ def _frames(n, seed=0):
 def test_shapes_and_act_inside_the_action_box(name, mode):
     policy = ARCHITECTURES[name](action_mode=mode)
     out = policy(_frames(4))
+    assert isinstance(out, list)  # one output type for every policy
     if name == "pilotnet":
-        assert out.shape == (4, 3 if mode == "factorised" else 1)
+        assert [o.shape for o in out] == [(4, 3 if mode == "factorised" else 1)]
     else:
         assert [o.shape for o in out] == [(4, k) for k in policy.action_set.head_sizes]
     actions = policy.act(_frames(4).numpy())
@@ -68,7 +69,7 @@ def test_fits_256_fixed_frames(name):
             policy.eval()
             with torch.no_grad():
                 if name == "pilotnet":  # regression: 95% of frames within 0.1 on every output
-                    fit = ((policy(batch["frames"]) - batch["actions"]).abs().amax(1) < 0.1).float().mean() >= 0.95
+                    fit = ((policy(batch["frames"])[0] - batch["actions"]).abs().amax(1) < 0.1).float().mean() >= 0.95
                 else:
                     preds = torch.stack([o.argmax(1) for o in policy(batch["frames"])], 1)
                     fit = (preds == batch["labels"]).float().mean() >= 0.95
@@ -99,7 +100,7 @@ def test_checkpoint_reloads_identical_logits(name, tmp_path):
     frames = _frames(2)
     with torch.no_grad():
         a, b = policy(frames), reloaded(frames)
-    for x, y in zip(a if isinstance(a, list) else [a], b if isinstance(b, list) else [b]):
+    for x, y in zip(a, b, strict=True):
         torch.testing.assert_close(x, y, rtol=0, atol=0)
 
 
@@ -184,3 +185,20 @@ def test_compiled_forward_matches_and_keeps_checkpoint_keys():
     assert compiled.state_dict().keys() == plain.state_dict().keys()
     for a, b in zip(plain(frames), compiled(frames)):
         torch.testing.assert_close(a, b, rtol=1e-4, atol=1e-4)
+
+
+def test_pilotnet_is_a_regression_system_and_compiles_like_the_others(monkeypatch):
+    compiled = []
+
+    def fake_compile(fn):  # torch.compile itself takes a minute here; what matters is that forward asks for it
+        compiled.append(fn)
+        return fn
+
+    monkeypatch.setattr(torch, "compile", fake_compile)
+    policy = ARCHITECTURES["pilotnet"](compile=True)
+    names = [n for n, _ in policy.named_buffers()] + [n for n, _ in policy.named_modules()]
+    assert not any("class_counts" in n or n.startswith("metrics") for n in names)
+    policy.eval()
+    with torch.no_grad():
+        out = policy(_frames(2))
+    assert compiled == [policy._logits] and [o.shape for o in out] == [(2, 3)]

@@ -137,3 +137,46 @@ def test_sweep_seeds_give_every_setting_a_folder_per_seed(tmp_path):
     for seed in (0, 1):
         mine = [line for line in fits if f"{tmp_path}/seed{seed}/" in line]
         assert len(mine) == 4 and all(f"--dagger.seed {seed}" in line for line in mine)
+
+
+def test_label_efficiency_lists_each_variant_with_its_labels_and_test_return(swept, tmp_path):
+    # The sweep's DAgger run, and a copy of it relabelled as an HG-DAgger run that spent fewer labels.
+    output, _ = swept
+    shutil.copytree(output / "feedforward-none", tmp_path / "dagger")
+    shutil.copytree(output / "feedforward-none", tmp_path / "hg")
+    history = json.loads((tmp_path / "hg" / "history.json").read_text())
+    history["dagger"]["method"] = "hg-dagger"
+    history["labels"] = [{"round": 0, "labels": 160, "expert_steps": 160}, {"round": 1, "labels": 7, "expert_steps": 7}]
+    for record, total, score in zip(history["rounds"], (160, 167), (500.0, 100.0)):
+        record["labels_total"], record["selection_score"] = total, score  # best.ckpt: round 0's
+    (tmp_path / "hg" / "history.json").write_text(json.dumps(history))
+    assert report_main([str(tmp_path / "dagger"), str(tmp_path / "hg"), "--output", str(tmp_path / "out")]) == 0
+    report = (tmp_path / "out" / "report.md").read_text()
+    section = report.split("## Label efficiency")[1].split("## Graphs")[0]
+    rows = [line for line in section.splitlines() if line.startswith("| DAgger") or line.startswith("| HG-DAgger")]
+    assert rows[0].startswith("| DAgger | feedforward | dagger |") and rows[1].startswith(
+        "| HG-DAgger | feedforward | hg | 160 | 167 | 167 | 2 |"
+    )
+    assert "(1 ep," not in section and "/1 |" in rows[1]  # laps out of the one normal-palette episode
+    assert "HG-DAgger" not in report.split("## Table 1")[1].split("## Table 2")[0]  # the paper's tables stay DAgger's
+    assert (tmp_path / "out" / "label_efficiency.png").stat().st_size > 5000
+
+
+def test_dagger_against_bc_uses_test_returns_per_round_with_bands_over_seeds(swept, tmp_path):
+    output, _ = swept
+    for name in ("feedforward-none", "feedforward-none-bc"):
+        for seed in (0, 1):  # two training seeds of each, with test returns after every round
+            folder = tmp_path / f"seed{seed}" / name
+            shutil.copytree(output / name, folder)
+            history = json.loads((folder / "history.json").read_text())
+            history["test_returns"] = [{"round": r["round"], "returns": [100.0 * (seed + 1), 300.0]}
+                                       for r in history["rounds"]]  # fmt: skip
+            (folder / "history.json").write_text(json.dumps(history))
+    assert report_main([str(tmp_path / "seed0"), str(tmp_path / "seed1"), "--output", str(tmp_path / "out")]) == 0
+    assert (tmp_path / "out" / "dagger_vs_bc.png").stat().st_size > 5000
+    from dagger_lightning.report import _labels_curve, collect_runs
+
+    runs = [r for r in collect_runs([tmp_path / "seed0", tmp_path / "seed1"]) if r.method == "DAgger"]
+    x, y, low, high = _labels_curve(runs, tested=True)
+    assert y == [pytest.approx(225.0)] * len(x)  # the mean of both runs' test episodes: 100, 300, 200, 300
+    assert all(lo <= 225.0 <= hi for lo, hi in zip(low, high)) and low[0] < high[0]

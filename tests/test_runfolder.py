@@ -1,6 +1,8 @@
 """One writer per run folder: a second is refused at once, and a killed holder leaves no stale lock."""
 
+import os
 import signal
+import stat
 import subprocess
 import sys
 
@@ -55,3 +57,13 @@ def test_sweep_into_a_folder_in_use_is_refused(tmp_path):
         holder.send_signal(signal.SIGKILL)
         holder.wait()
     assert done.returncode == 2 and "is in use by process" in done.stderr
+
+
+def test_atomic_writes_get_the_mode_open_gives_not_mkstemps_0600(tmp_path):
+    from dagger_lightning.runfolder import atomic_write_bytes
+
+    path = tmp_path / "history.json"
+    atomic_write_bytes(path, lambda f: f.write(b"{}"))
+    path.with_name("plain.json").write_bytes(b"{}")  # under the same umask as the module saw at import
+    assert stat.S_IMODE(path.stat().st_mode) == stat.S_IMODE(path.with_name("plain.json").stat().st_mode)
+    assert stat.S_IMODE(path.stat().st_mode) & 0o044 or os.umask(os.umask(0)) & 0o044  # readable unless umask says no

@@ -8,6 +8,9 @@ The loop, as the paper's pseudo-code reads::
     every E-th epoch end  validate the pure learner on fixed seeds; keep the best checkpoint
                           round i + 1: roll out pi_{i+1}, label, append to D
 
+``--dagger.method`` swaps the rule of the rollouts (who acts, which states are
+labelled: HG-DAgger, EnsembleDAgger, SMILe; ``methods.py``); the loop stays this one.
+
 Data is appended in ``on_train_epoch_end`` because Lightning rebuilds loaders
 before ``on_train_epoch_start`` (Lightning issue #20407).
 
@@ -37,6 +40,7 @@ import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_info
 
+from dagger_lightning.dagger.methods import make_method
 from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.dagger.schedules import BetaSchedule
 from dagger_lightning.data.datamodule import AggregatedDataModule
@@ -54,7 +58,7 @@ from dagger_lightning.runfolder import (
     atomic_write_bytes,
     remove_unfinished_writes,
 )
-from dagger_lightning.seeds import training_seeds, validation_seeds
+from dagger_lightning.seeds import TEST_BASE, training_seeds, validation_seeds
 from dagger_lightning.visuals import attention_figure, enlarge, write_video
 
 # Epoch-level metrics copied from Lightning's logged values into history.json.
@@ -63,6 +67,7 @@ _EPOCH_METRICS = {
     "val/loss": "val_loss",
     "val/acc_steer": "val_acc_steer",
     "val/acc_pedal": "val_acc_pedal",
+    "val/mae_steer": "val_mae_steer",  # PilotNet's regression
 }
 # Separates the reinitialisation's draws from the epochs' (both seeded from the run seed).
 _REINIT_STREAM = 0x5EED
@@ -94,6 +99,26 @@ class DAggerCallback(L.Callback):
         seed: run seed; with it the training episodes' env seeds and the mixing
             draws are fixed, so a run is reproducible.
         log_video: log a video of one validation episode per round.
+        method: who acts and which states the expert labels (``dagger/methods.py``):
+            ``dagger`` (beta-mixing, every state labelled), ``hg-dagger``,
+            ``ensemble-dagger`` or ``smile``. A round with beta 1 is the expert's
+            demonstration under every method.
+        hg_distance: hg-dagger: the simulated human takes over beyond this distance
+            from the centre line, units (the road's half width is 6.7; the expert's
+            racing line keeps 2.1 from the edge, so it reaches 4.5 in corners).
+        hg_heading: hg-dagger: ... or beyond this heading error, rad; it hands back
+            once both are under half their limit.
+        ensemble_threshold: ensemble-dagger: the heads' doubt (std of their steering)
+            above which the expert acts and labels; default: set each round from
+            ``ensemble_rate``.
+        ensemble_rate: ensemble-dagger without a threshold: the share of the
+            aggregate's states whose doubt passes the threshold (ThriftyDAgger's
+            target intervention rate).
+        smile_alpha: smile: the new learner's share of the mixture each round.
+        test_episodes: after each round's validation, also drive the pure learner on
+            this many test seeds (from ``seeds.TEST_BASE``) of the first validation
+            palette, for the curve of test return against labels; reported only,
+            never used to choose anything. 0 (the default) skips it.
     """
 
     def __init__(
@@ -112,6 +137,13 @@ class DAggerCallback(L.Callback):
         validation_palettes: list[str] | None = None,
         seed: int = 0,
         log_video: bool = True,
+        method: str = "dagger",
+        hg_distance: float = 5.5,
+        hg_heading: float = 0.6,
+        ensemble_threshold: float | None = None,
+        ensemble_rate: float = 0.2,
+        smile_alpha: float = 0.5,
+        test_episodes: int = 0,
     ) -> None:
         super().__init__()
         for name, value, low in (
@@ -121,6 +153,7 @@ class DAggerCallback(L.Callback):
             ("validation_episodes", validation_episodes, 1),
             ("num_envs", default_num_envs(num_envs), 1),
             ("seed", seed, 0),
+            ("test_episodes", test_episodes, 0),
         ):
             if value < low:
                 raise ValueError(f"dagger.{name} must be at least {low}, got {value}.")
@@ -136,6 +169,8 @@ class DAggerCallback(L.Callback):
         self.validation_palettes = check_palettes(validation_palettes or self.palettes)
         self.seed = seed
         self.log_video = log_video
+        self.test_episodes = test_episodes
+        self.method = make_method(method, hg_distance, hg_heading, ensemble_threshold, ensemble_rate, smile_alpha, seed)
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written
@@ -144,6 +179,8 @@ class DAggerCallback(L.Callback):
         self.history: list[dict[str, float]] = []
         self.epochs: list[dict[str, float]] = []
         self.timings = {"rollout_s": 0.0, "validation_s": 0.0}
+        self.labels: dict[int, dict[str, int]] = {}  # per round: labels added, steps the expert drove
+        self.test_returns: dict[int, list[float]] = {}  # per round, with test_episodes
         self._envs = None
 
     # -- state ---------------------------------------------------------------------
@@ -156,6 +193,9 @@ class DAggerCallback(L.Callback):
             "history": list(self.history),
             "epochs": list(self.epochs),
             "timings": dict(self.timings),
+            "method": self.method.state_dict(),
+            "labels": {str(k): v for k, v in self.labels.items()},
+            "test_returns": {str(k): v for k, v in self.test_returns.items()},
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -166,6 +206,9 @@ class DAggerCallback(L.Callback):
         self.history = list(state_dict["history"])
         self.epochs = list(state_dict.get("epochs", []))
         self.timings = dict(state_dict.get("timings", self.timings))
+        self.method.load_state_dict(state_dict.get("method", {}))
+        self.labels = {int(k): dict(v) for k, v in state_dict.get("labels", {}).items()}
+        self.test_returns = {int(k): list(v) for k, v in state_dict.get("test_returns", {}).items()}
 
     # -- helpers -------------------------------------------------------------------
     @staticmethod
@@ -186,7 +229,9 @@ class DAggerCallback(L.Callback):
         for callback in trainer.checkpoint_callbacks:
             if callback.save_last and callback.dirpath:
                 path = str(Path(callback.dirpath) / f"{callback.CHECKPOINT_NAME_LAST}{callback.FILE_EXTENSION}")
-                callback.last_model_path = path  # its own file: overwritten next epoch, not versioned
+                # ModelCheckpoint has no public way to be told of a last.ckpt written for it; without
+                # this it would version its next one (last-v1.ckpt) instead of overwriting this file.
+                callback.last_model_path = path
                 break
         else:
             path = str(self.checkpoint_dir(trainer) / LAST_CHECKPOINT)
@@ -254,11 +299,14 @@ class DAggerCallback(L.Callback):
                 "palette": list(self.palettes),
                 "validation_palettes": list(self.validation_palettes),
                 "seed": self.seed,
+                "method": self.method.name,
                 "devices": trainer.world_size,
             },
             "finished": len(self.history) >= self.rounds,
             "rounds": self.history,
             "epochs": self.epochs,
+            "labels": [{"round": k, **v} for k, v in sorted(self.labels.items())],
+            "test_returns": [{"round": k, "returns": v} for k, v in sorted(self.test_returns.items())],
             "timings": self.timings,
         }
         data = json.dumps(body, indent=1, default=float).encode()
@@ -273,9 +321,11 @@ class DAggerCallback(L.Callback):
         if stage != "fit":
             return
         self._datamodule(trainer)
+        self.method.check(pl_module)
         wanted = self.rounds * self.epochs_per_round
         current = trainer.fit_loop.max_epochs
-        # Lightning's default is 1000 epochs; a smaller --trainer.max_epochs stops early.
+        # Lightning has no public "was max_epochs set?": an unset one reads as its default,
+        # 1000 (or None/-1). Those mean "every round"; a smaller --trainer.max_epochs stops early.
         trainer.fit_loop.max_epochs = wanted if current in (None, -1, 1000) else min(current, wanted)
         trainer.reload_dataloaders_every_n_epochs = self.epochs_per_round
 
@@ -326,7 +376,8 @@ class DAggerCallback(L.Callback):
         1. validate pi_i on the validation tracks; keep it as best.ckpt if it scores best;
         2. if rounds remain, roll out pi_{i+1} = beta_{i+1} * expert + (1 - beta_{i+1}) * pi_i,
            let the expert label every visited state, and append them: D_{i+1} = D_i + D;
-           the loaders reload D_{i+1} before the next epoch.
+           the loaders reload D_{i+1} before the next epoch. (Under ``--dagger.method``
+           the method's rule says who drives and which states the expert labels.)
         """
         self._validate(trainer, pl_module, i)
         self._write_history(trainer, pl_module)  # before the rollouts, which a kill may cut short
@@ -369,7 +420,8 @@ class DAggerCallback(L.Callback):
             rank_zero_info(f"DAgger round {round_index}: {len(seeds) - len(todo)} episodes kept from before the crash.")
 
         def commit(position: int, result) -> None:
-            store.append([result.record], round_index, rank, episode_index=todo[position])
+            if result.record is not None:  # None: a gated method labelled nothing in the episode
+                store.append([result.record], round_index, rank, episode_index=todo[position])
             crash_point("episode-committed")
 
         results = rollout(
@@ -381,8 +433,9 @@ class DAggerCallback(L.Callback):
             action_set=pl_module.action_set,
             round_index=round_index,
             keep_frames=True,
-            progress=f"round {round_index} rollouts (beta {beta:.2f})" if trainer.is_global_zero else None,
+            progress=f"round {round_index} rollouts ({self._describe(beta)})" if trainer.is_global_zero else None,
             on_episode=commit,
+            rule=self.method.rule(round_index, beta, pl_module, store),
         )
         trainer.strategy.barrier()
         shards = store.shards()  # every rank's, read once
@@ -390,13 +443,24 @@ class DAggerCallback(L.Callback):
         self.collected_rounds = round_index + 1
         self.collecting = None
         self.timings["rollout_s"] += time.perf_counter() - start
-        new_rows = sum(s["rows"] for s in shards if s["round"] == round_index and s["rank"] == rank)
+        self._log_collection(trainer, round_index, beta, shards, results)
+
+    def _log_collection(self, trainer: L.Trainer, round_index: int, beta: float, shards, results) -> None:
+        """The round's label counts (history and loggers) and its rollouts' statistics."""
+        store = self._datamodule(trainer).store
+        new_rows = sum(s["rows"] for s in shards if s["round"] == round_index and s["rank"] == trainer.global_rank)
         dataset_size = sum(s["rows"] for s in shards)
+        labels, expert_steps = store.round_counts(round_index)  # every rank's, kept episodes included
+        self.labels[round_index] = {"labels": labels, "expert_steps": expert_steps,
+                                    **self.method.round_metrics(round_index)}  # fmt: skip
         metrics = {
             "dagger/round": round_index,
             "dagger/beta": beta,
             "dagger/dataset_size": dataset_size,
             "dagger/collected_steps": new_rows,
+            "dagger/labels": labels,
+            "dagger/expert_steps": expert_steps,
+            **{f"dagger/{k}": v for k, v in self.method.round_metrics(round_index).items()},
         }
         if results:  # statistics of the episodes driven in this process
             stats = summarise(results)
@@ -405,8 +469,12 @@ class DAggerCallback(L.Callback):
             metrics["dagger/expert_agreement"] = stats["expert_agreement"]
         self._log(trainer, metrics)
         rank_zero_info(
-            f"DAgger round {round_index}: beta {beta:.2f}, {new_rows} new states, aggregate {dataset_size} states."
+            f"DAgger round {round_index}: {self._describe(beta)}, {labels} labels ({expert_steps} expert-driven), "
+            f"aggregate {dataset_size} states."
         )
+
+    def _describe(self, beta: float) -> str:
+        return f"beta {beta:.2f}" if self.method.name == "dagger" or beta >= 1.0 else self.method.name
 
     def _validate(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> None:
         """Roll out the pure learner on the validation seeds of every validation palette; keep the best.
@@ -445,10 +513,14 @@ class DAggerCallback(L.Callback):
             "dagger/selection_score": score,
             "dagger/best_return": self.best_return,
             "dagger/dataset_size": len(self._datamodule(trainer).store),
+            # The expert labels pi_i has trained on: the x axis of label efficiency.
+            "dagger/labels_total": sum(v["labels"] for r, v in self.labels.items() if r <= round_index),
         }
         if len(per_palette) > 1:
             for palette, palette_mean in palette_means.items():
                 record[f"dagger/return_{palette}"] = palette_mean
+        if self.test_episodes:
+            record["dagger/test_return_mean"] = self._test(trainer, pl_module, round_index)
         self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
         self._log(trainer, record)
         if improved:
@@ -461,6 +533,21 @@ class DAggerCallback(L.Callback):
             f"+- {stats['return_std']:.1f} (min {stats['return_min']:.1f}) over "
             f"{len(results)} episodes ({by_palette}){' - new best' if improved else ''}."
         )
+
+    def _test(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> float:
+        """pi_i on the test seeds: a point of the labels-vs-return curve, never a selection criterion."""
+        start = time.perf_counter()
+        results = rollout(
+            self._vector_env(),
+            [TEST_BASE + i for i in range(self.test_episodes)],
+            policy=pl_module,
+            beta=0.0,
+            palette=self.validation_palettes[0],
+            progress=f"round {round_index} test ({self.validation_palettes[0]})" if trainer.is_global_zero else None,
+        )
+        self.timings["test_s"] = self.timings.get("test_s", 0.0) + time.perf_counter() - start
+        self.test_returns[round_index] = [float(r.episode_return) for r in results]
+        return float(np.mean(self.test_returns[round_index]))
 
     def _log_media(self, trainer: L.Trainer, pl_module: L.LightningModule, video, round_index: int) -> None:
         from lightning.pytorch.loggers import WandbLogger
@@ -494,5 +581,7 @@ class DAggerCallback(L.Callback):
             for module in pl_module.modules():
                 if module is not pl_module and hasattr(module, "reset_parameters"):
                     module.reset_parameters()
-            pl_module._init_weights()
+            pl_module.init_weights()
+        # Fresh weights need a fresh optimiser (AdamW's moments belong to the old ones). Lightning's
+        # public route, configure_optimizers, returns one but does not install it in the trainer.
         trainer.strategy.setup_optimizers(trainer)

@@ -1,7 +1,8 @@
-"""Rollouts of the beta-mixed policy pi = beta * expert + (1 - beta) * learner.
+"""Rollouts of the beta-mixed policy pi = beta * expert + (1 - beta) * learner, or of any rule.
 
-Each step a Bernoulli(beta) draw decides who acts; the expert labels every
-visited state either way. The draws of an episode come from its own generator,
+Each step a ``Rule`` (``methods.py``) decides who acts and which states the
+expert labels; DAgger's is a Bernoulli(beta) draw per step, every visited state
+labelled. The draws of an episode come from its own generator,
 seeded by ``(mix_seed, env seed)``, so an episode is the same whichever env slot
 drives it and whichever other episodes run beside it (a resumed round collects
 only its missing episodes and gets exactly the ones a run without the crash would).
@@ -28,6 +29,7 @@ from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
 from tqdm.auto import tqdm
 
 from dagger_lightning.actions import ActionSet
+from dagger_lightning.dagger.methods import BetaMixing, Rule, Step
 from dagger_lightning.data.store import EpisodeRecord
 from dagger_lightning.envs import make_env
 from dagger_lightning.experts import ExpertConfig, PIDExpert
@@ -40,7 +42,8 @@ class Policy(Protocol):
 
 
 class ExpertLabels(gym.Wrapper):
-    """Adds ``info["expert_action"]`` (the expert's action for the new state) to reset and step."""
+    """Adds ``info["expert_action"]`` (the expert's action for the new state) and
+    ``info["track_error"]`` (``PIDExpert.track_error``) to reset and step."""
 
     def __init__(self, env: gym.Env, expert: PIDExpert | None = None) -> None:
         super().__init__(env)
@@ -48,14 +51,18 @@ class ExpertLabels(gym.Wrapper):
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
-        info["expert_action"] = self.expert(self.env)
+        self._label(info)
         return obs, info
 
     def step(self, action):
         obs, reward, terminated, truncated, info = self.env.step(action)
-        info["expert_action"] = self.expert(self.env)
+        self._label(info)
         info["lap_finished"] = bool(info.get("lap_finished", False))
         return obs, reward, terminated, truncated, info
+
+    def _label(self, info: dict) -> None:
+        info["expert_action"] = self.expert(self.env)
+        info["track_error"] = self.expert.track_error(self.env)  # for the gated methods' "human"
 
 
 @dataclass
@@ -66,6 +73,10 @@ class EpisodeResult:
         palette: the palette the episode was driven on (a mixture draws it per episode).
         colour_gap: the largest per-channel difference between road and background,
             0..255; below ``AMBIGUOUS_GAP`` the road is hard to see even for a person.
+        learner_steps, agreement_steps, compared_steps: the steps the learner drove,
+            those where its classes were the expert's, and the steps where it ran.
+        expert_steps: the steps the expert drove.
+        labelled_steps: the states the expert labelled (the record's length).
     """
 
     seed: int
@@ -77,6 +88,8 @@ class EpisodeResult:
     learner_steps: int = 0
     agreement_steps: int = 0
     compared_steps: int = 0
+    expert_steps: int = 0
+    labelled_steps: int = 0
     record: EpisodeRecord | None = None
     video: np.ndarray | None = field(default=None, repr=False)
 
@@ -173,9 +186,11 @@ class _Episode:
         self.result = EpisodeResult(seed, 0.0, 0, False)  # palette and colour gap come with the reset
         # The per-step Bernoulli draws: the same whichever slot drives the episode.
         self.rng = np.random.default_rng([*mix_base, seed])
+        self.state: dict = {}  # what the rule keeps per episode (HG-DAgger's takeover)
         self.frames: list[np.ndarray] = []
         self.expert: list[np.ndarray] = []
         self.learner: list[bool] = []
+        self.steps: list[int] = []
         self.video: list[np.ndarray] = []
 
 
@@ -205,8 +220,8 @@ class _Slots:
     def busy(self) -> bool:
         return any(e is not None for e in self.episodes)
 
-    def start(self, slots: Sequence[int], first: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Start the next queued episodes in ``slots``: the new obs, the reset mask, the expert's actions.
+    def start(self, slots: Sequence[int], first: bool = False) -> tuple[np.ndarray, np.ndarray, _Privileged]:
+        """Start the next queued episodes in ``slots``: the new obs, the reset mask, what the expert sees.
 
         Slots left without an episode are reset too (seedless): a finished env is
         never stepped again without a reset, which Sync envs with autoreset
@@ -228,58 +243,75 @@ class _Slots:
                 episode.result.palette = str(info["palette"][slot])
                 episode.result.colour_gap = float(info["colour_gap"][slot])
                 self.results[episode.index] = episode.result
-        return obs, mask, info["expert_action"].astype(np.float32)
+        return obs, mask, _Privileged.of(info)
 
 
-def _mixed_actions(
-    slots: _Slots,
-    obs: np.ndarray,
+@dataclass
+class _Privileged:
+    """What the workers read from the simulator for every slot: the expert's action and the track error."""
+
+    expert_actions: np.ndarray
+    track_error: np.ndarray
+
+    @classmethod
+    def of(cls, info: dict) -> _Privileged:
+        return cls(info["expert_action"].astype(np.float32), info["track_error"].astype(np.float32))
+
+    def merged(self, mask: np.ndarray, new: _Privileged) -> _Privileged:
+        """``new`` where ``mask`` (the slots just reset), this elsewhere."""
+        return _Privileged(
+            np.where(mask[:, None], new.expert_actions, self.expert_actions),
+            np.where(mask[:, None], new.track_error, self.track_error),
+        )
+
+
+def _executed_actions(
+    step: Step,
     expert_actions: np.ndarray,
-    policy: Policy | None,
-    beta: float,
     action_set: ActionSet,
     expert_transform: Callable[[np.ndarray], np.ndarray] | None,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-    """One step of pi = beta * expert + (1 - beta) * learner for every slot.
-
-    Returns the actions to execute, who acted (True = expert) and, where the
-    learner ran, whether it picked the expert's classes.
-    """
-    expert_acts = np.array([e.rng.random() < beta if e is not None else True for e in slots.episodes])
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """The actions the rule's decision executes, and, where the learner ran, whether
+    it picked the expert's classes."""
     actions = expert_actions.copy() if expert_transform is None else expert_transform(expert_actions)
-    if policy is None or beta >= 1.0:
-        return actions, expert_acts, None
-    learner_actions = policy.act(obs)
-    chosen = learner_actions.copy()
+    if step.learner_actions is None:
+        return actions, None
+    chosen = step.learner_actions.copy()
     if not action_set.predicts_pedals:
         chosen[:, 1:] = expert_actions[:, 1:]  # cruise control: the expert's speed loop
-    actions[~expert_acts] = chosen[~expert_acts]
+    actions[~step.expert_acts] = chosen[~step.expert_acts]
     # One vectorised encode per step for every env: does the learner pick the expert's classes?
-    agrees = (action_set.encode(learner_actions) == action_set.encode(expert_actions)).all(axis=1)
-    return actions, expert_acts, agrees
+    agrees = (action_set.encode(step.learner_actions) == action_set.encode(expert_actions)).all(axis=1)
+    return actions, agrees
 
 
 def _observe(
-    episode: _Episode, obs: np.ndarray, expert_action: np.ndarray, expert_acted: bool, agrees, rec: _Recording
-) -> None:
+    episode: _Episode, obs: np.ndarray, expert_action: np.ndarray, expert_acted: bool, labelled: bool, agrees,
+    rec: _Recording,
+) -> None:  # fmt: skip
     """Keep what the episode needs of the state it is in, before the step."""
-    if rec.keep_frames:
-        episode.frames.append(np.array(obs))
-        episode.expert.append(expert_action)
-        episode.learner.append(not expert_acted)
+    result = episode.result
+    if labelled:
+        result.labelled_steps += 1
+        if rec.keep_frames:
+            episode.frames.append(np.array(obs))
+            episode.expert.append(expert_action)
+            episode.learner.append(not expert_acted)
+            episode.steps.append(result.length)
     if episode.index < rec.video_episodes:
         episode.video.append(np.array(obs))
+    result.expert_steps += int(expert_acted)
     if agrees is not None:
-        episode.result.compared_steps += 1
-        episode.result.agreement_steps += int(agrees)
-        episode.result.learner_steps += int(not expert_acted)
+        result.compared_steps += 1
+        result.agreement_steps += int(agrees)
+        result.learner_steps += int(not expert_acted)
 
 
 def _finish(episode: _Episode, lap_finished: bool, rec: _Recording) -> None:
     """Close an episode: complete its result, with its labelled record and video if kept."""
     result = episode.result
     result.lap_finished = lap_finished
-    if rec.keep_frames:
+    if rec.keep_frames and episode.frames:  # a gated method may label nothing in an episode
         result.record = EpisodeRecord.labelled(
             frames=np.stack(episode.frames),
             expert_actions=np.stack(episode.expert).astype(np.float32),
@@ -288,8 +320,7 @@ def _finish(episode: _Episode, lap_finished: bool, rec: _Recording) -> None:
             seed=result.seed,
             palette=result.palette,
             round=rec.round_index,
-            episode_return=result.episode_return,
-            lap_finished=lap_finished,
+            steps=np.array(episode.steps),
         )
     if episode.video:
         result.video = np.stack(episode.video)
@@ -313,15 +344,16 @@ def rollout(
     progress: str | None = None,
     expert_transform: Callable[[np.ndarray], np.ndarray] | None = None,
     on_episode: Callable[[int, EpisodeResult], None] | None = None,
+    rule: Rule | None = None,
 ) -> list[EpisodeResult]:
-    """Drive one episode per seed with the beta-mixed policy; results in seed order.
+    """Drive one episode per seed with the beta-mixed policy (or ``rule``); results in seed order.
 
     Args:
         envs: from ``make_vector_env``; any number of envs serves any number of seeds.
         seeds: env seed of each episode.
         policy: the learner (``None`` only with ``beta == 1``).
         beta: probability that the expert acts at a step.
-        mix_seed: seeds the per-step Bernoulli draws, with each episode's env seed.
+        mix_seed: seeds each episode's draws (``rng``), with its env seed.
         action_set: labels stored with frames (default: the policy's).
         palette: drive every episode on this palette; None keeps the envs' own
             (one palette, or a mixture drawn per episode).
@@ -334,31 +366,29 @@ def rollout(
         on_episode: called as ``on_episode(index, result)`` the moment episode
             ``seeds[index]`` ends (the DAgger callback commits it there); the
             result's ``record`` is dropped afterwards, so memory holds only the
-            episodes still being driven.
+            episodes still being driven. ``record`` is None where nothing was labelled.
+        rule: who acts and which states are labelled (``methods.py``); default
+            ``BetaMixing(beta, policy)``. A given rule decides alone: ``beta`` is then unused.
     """
-    if not 0.0 <= beta <= 1.0:
-        raise ValueError(f"beta must be in [0, 1], got {beta}.")
-    if policy is None and beta < 1.0:
-        raise ValueError("A learner policy is needed when beta < 1.")
+    rule = rule or BetaMixing(beta, policy)
     action_set = action_set or (policy.action_set if policy is not None else ActionSet())
     if not seeds:
         return []
     mix_base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
     slots = _Slots(envs, seeds, mix_base, palette)
     rec = _Recording(keep_frames, video_episodes, action_set, round_index, on_episode)
-    with _inference_threads(envs, policy), tqdm(total=len(seeds), desc=progress, unit="ep", leave=False,
-                                                   disable=progress is None) as bar:  # fmt: skip
-        obs, _, expert_actions = slots.start(range(envs.num_envs), first=True)
+    with _inference_threads(envs, policy if rule.needs_learner else None), \
+            tqdm(total=len(seeds), desc=progress, unit="ep", leave=False, disable=progress is None) as bar:  # fmt: skip
+        obs, _, seen = slots.start(range(envs.num_envs), first=True)
         while slots.busy:
-            actions, expert_acts, agrees = _mixed_actions(
-                slots, obs, expert_actions, policy, beta, action_set, expert_transform
-            )
+            step = rule.step(slots.episodes, obs, seen.track_error)
+            actions, agrees = _executed_actions(step, seen.expert_actions, action_set, expert_transform)
             for slot, episode in enumerate(slots.episodes):
                 if episode is not None:
-                    _observe(episode, obs[slot], expert_actions[slot], expert_acts[slot],
-                             None if agrees is None else agrees[slot], rec)  # fmt: skip
+                    _observe(episode, obs[slot], seen.expert_actions[slot], step.expert_acts[slot],
+                             step.labelled[slot], None if agrees is None else agrees[slot], rec)  # fmt: skip
             obs, reward, terminated, truncated, info = envs.step(actions)
-            expert_actions = info["expert_action"].astype(np.float32)
+            seen = _Privileged.of(info)
             finished = []
             for slot, episode in enumerate(slots.episodes):
                 if episode is None:
@@ -370,16 +400,14 @@ def rollout(
                     finished.append(slot)
                     bar.update(1)
             if finished:
-                obs, expert_actions = _restart(slots, finished, obs, expert_actions)
+                obs, seen = _restart(slots, finished, obs, seen)
     return [slots.results[i] for i in range(len(seeds))]
 
 
-def _restart(slots: _Slots, finished: list[int], obs: np.ndarray, expert_actions: np.ndarray):
-    """Start the next episodes in the finished slots; the merged observations and expert actions."""
-    new_obs, restarted, new_expert = slots.start(finished)
-    obs = np.where(restarted[:, None, None, None], new_obs, obs)
-    expert_actions = np.where(restarted[:, None], new_expert, expert_actions)
-    return obs, expert_actions
+def _restart(slots: _Slots, finished: list[int], obs: np.ndarray, seen: _Privileged):
+    """Start the next episodes in the finished slots; the merged observations and privileged reads."""
+    new_obs, restarted, new_seen = slots.start(finished)
+    return np.where(restarted[:, None, None, None], new_obs, obs), seen.merged(restarted, new_seen)
 
 
 def summarise(results: list[EpisodeResult]) -> dict[str, float]:

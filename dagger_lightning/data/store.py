@@ -68,8 +68,8 @@ class EpisodeRecord:
         seed: the env seed of the episode (also its id).
         palette: the palette it was driven on.
         round: the DAgger round that collected it.
-        episode_return: the episode's return.
-        lap_finished: whether the lap was completed.
+        steps: (T,) the step of the episode at each frame; default 0 .. T-1. A gated
+            method (HG-DAgger, EnsembleDAgger) labels only some steps.
     """
 
     frames: np.ndarray
@@ -79,17 +79,19 @@ class EpisodeRecord:
     seed: int
     palette: str
     round: int
-    episode_return: float = 0.0
-    lap_finished: bool = False
+    steps: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         t = len(self.frames)
+        if self.steps is None:
+            object.__setattr__(self, "steps", np.arange(t))
         if self.frames.dtype != np.uint8 or self.frames.ndim != 4 or self.frames.shape[-1] != 3:
             raise ValueError(f"frames must be uint8 (T, H, W, 3), got {self.frames.dtype} {self.frames.shape}.")
         for name, shape in (
             ("expert_actions", (t, 3)),
             ("labels", (t, 2)),
             ("learner_acted", (t,)),
+            ("steps", (t,)),
         ):
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}.")
@@ -248,7 +250,7 @@ class AggregateStore:
             meta["learner_acted"][span] = e.learner_acted
             meta["round"][span] = e.round
             meta["episode"][span] = e.seed
-            meta["step"][span] = np.arange(len(e))
+            meta["step"][span] = e.steps
             meta["seed"][span] = e.seed
             meta["palette"][span] = e.palette.encode()
             offset += len(e)
@@ -333,6 +335,20 @@ class AggregateStore:
             )
             arrays.append((frames, meta))
         return arrays
+
+    def round_counts(self, round_index: int) -> tuple[int, int]:
+        """(labelled states, states the expert drove) that round ``round_index`` added, over every rank.
+
+        Every method labels each state the expert drives, so the second count is the
+        round's rows whose learner did not act.
+        """
+        shards = [s for s in self.shards() if s["round"] == round_index]
+        self.verify(shards)
+        expert = 0
+        for shard in shards:
+            meta = np.load(self.root / shard["files"]["meta"]["file"], mmap_mode="r", allow_pickle=False)
+            expert += int((meta["learner_acted"] == 0).sum())
+        return sum(s["rows"] for s in shards), expert
 
     def checksum(self) -> str:
         """One digest of the whole aggregate's content (for determinism checks)."""

@@ -224,6 +224,26 @@ class PIDExpert:
         _, index, line, speed = self._steer(env)
         return self._pedals(env, index, line, speed)
 
+    def track_error(self, env: gym.Env) -> np.ndarray:
+        """``[cross_track, heading_error]`` against the road's centre line: units to the right
+        of it (the road's half width is ``TRACK_HALF_WIDTH``) and radians, positive = left.
+
+        The simulated "human" of HG-DAgger reads it (``dagger/methods.py``).
+        """
+        car = env.unwrapped.car
+        theta = car.hull.angle
+        forward = np.array([-math.sin(theta), math.cos(theta)])
+        position = np.array(car.hull.position)
+        index = self._nearest(self.racing_line(env), position, forward, car)
+        track = env.unwrapped.track
+        n = len(track)
+        centre, ahead = np.array(track[index][2:4]), np.array(track[(index + 1) % n][2:4])
+        direction = (ahead - centre) / max(float(np.linalg.norm(ahead - centre)), 1e-9)
+        normal_right = np.array([direction[1], -direction[0]])
+        cross_track = float((position - centre) @ normal_right)
+        heading = math.atan2(-float(forward @ normal_right), float(forward @ direction))
+        return np.array([cross_track, heading], dtype=np.float32)
+
     def _steer(self, env: gym.Env) -> tuple[float, int, RacingLine, float]:
         cfg = self.config
         car = env.unwrapped.car

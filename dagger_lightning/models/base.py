@@ -76,6 +76,11 @@ class PolicyModule(L.LightningModule):
             for this machine). bf16 is the Trainer's ``--trainer.precision bf16-mixed``.
         compile: ``torch.compile`` the forward pass; the first batches pay the
             compile time (tens of seconds), so it pays off only on long runs.
+        ensemble: K heads on the shared trunk, each initialised and trained on its
+            own (a deep ensemble of heads); the policy acts on their mean
+            log-probabilities and ``act_with_doubt`` reports how much they disagree
+            (``--dagger.method ensemble-dagger`` gates on it). 1 = one head. An
+            ensemble trains through ``member_logits``, which ``compile`` does not wrap.
     """
 
     def __init__(
@@ -97,8 +102,11 @@ class PolicyModule(L.LightningModule):
         normalize: str = "fixed",
         channels_last: bool = False,
         compile: bool = False,
+        ensemble: int = 1,
     ) -> None:
         super().__init__()
+        if ensemble < 1:
+            raise ValueError(f"ensemble must be at least 1 (heads), got {ensemble}.")
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout}.")
         if init not in INITS:
@@ -119,18 +127,18 @@ class PolicyModule(L.LightningModule):
         self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
 
     # -- construction (called by subclasses) --------------------------------------
-    def _build_head(self) -> None:
-        """Add dropout + FC + one linear head per action head, metrics, and init."""
+    def _feature_size(self) -> int:
+        """Width of the trunk's flat features at the model's input size."""
         with torch.no_grad():
             probe = torch.zeros(2, 3, self.hparams.input_size, self.hparams.input_size)
-            features = self.features(probe).shape[1]
-        self.head = nn.Sequential(
-            nn.Dropout(self.hparams.dropout),
-            nn.Linear(features, self.hparams.hidden),
-            nn.ReLU(inplace=True),
-            nn.Dropout(self.hparams.dropout),
-            nn.Linear(self.hparams.hidden, self.output_size),
-        )
+            return self.features(probe).shape[1]
+
+    def _build_head(self) -> None:
+        """Add dropout + FC + one linear head per action head (classification), metrics, and init."""
+        features = self._feature_size()
+        self.head = self._make_head(features)
+        if self.ensemble_size > 1:  # only then: one-head checkpoints keep their keys
+            self.ensemble_heads = nn.ModuleList(self._make_head(features) for _ in range(self.ensemble_size - 1))
         # ModuleDict keys may not shadow Module attributes such as ``train``.
         self.metrics = nn.ModuleDict(
             {
@@ -142,16 +150,34 @@ class PolicyModule(L.LightningModule):
         )
         for i, k in enumerate(self.action_set.head_sizes):
             self.register_buffer(f"class_counts_{i}", torch.ones(k), persistent=True)
-        self._init_weights()
+        self._finish_build()
+
+    def _finish_build(self) -> None:
+        """Initialise the weights and set the memory format; the last step of every subclass's build."""
+        self.init_weights()
         if self.hparams.channels_last:
             self.to(memory_format=torch.channels_last)
         self._compiled_forward = None
+
+    def _make_head(self, features: int) -> nn.Module:
+        return nn.Sequential(
+            nn.Dropout(self.hparams.dropout),
+            nn.Linear(features, self.hparams.hidden),
+            nn.ReLU(inplace=True),
+            nn.Dropout(self.hparams.dropout),
+            nn.Linear(self.hparams.hidden, self.output_size),
+        )
 
     @property
     def output_size(self) -> int:
         return sum(self.action_set.head_sizes)
 
-    def _init_weights(self) -> None:
+    @property
+    def ensemble_size(self) -> int:
+        return int(self.hparams.get("ensemble", 1))
+
+    def init_weights(self) -> None:
+        """(Re)initialise every convolution and linear layer by ``init`` (``reinit_each_round`` calls it)."""
         for m in self.modules():
             if isinstance(m, (nn.Conv2d, nn.Linear)):
                 if self.hparams.init == "xavier":
@@ -184,7 +210,8 @@ class PolicyModule(L.LightningModule):
         return torch.flatten(self.trunk(x), 1)
 
     def forward(self, frames: torch.Tensor) -> list[torch.Tensor]:
-        """Frames -> one logit tensor per head."""
+        """Frames -> a list of output tensors: one logit tensor per action head (the
+        classification policies) or the one continuous action (PilotNet)."""
         if self.hparams.compile:
             if self._compiled_forward is None:  # compiled on first use, not pickled into checkpoints
                 self._compiled_forward = torch.compile(self._logits)
@@ -192,8 +219,17 @@ class PolicyModule(L.LightningModule):
         return self._logits(frames)
 
     def _logits(self, frames: torch.Tensor) -> list[torch.Tensor]:
-        out = self.head(self.features(self.preprocess(frames)))
-        return list(torch.split(out, list(self.action_set.head_sizes), dim=1))
+        members = self.member_logits(frames)
+        if len(members) == 1:
+            return members[0]
+        return _ensemble_mean(members)
+
+    def member_logits(self, frames: torch.Tensor) -> list[list[torch.Tensor]]:
+        """Frames -> per ensemble head, one logit tensor per action head (one entry without an ensemble)."""
+        features = self.features(self.preprocess(frames))
+        heads = [self.head, *getattr(self, "ensemble_heads", [])]
+        sizes = list(self.action_set.head_sizes)
+        return [list(torch.split(head(features), sizes, dim=1)) for head in heads]
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
@@ -207,6 +243,23 @@ class PolicyModule(L.LightningModule):
         labels = torch.stack([logits.argmax(dim=1) for logits in self(frames)], dim=1)
         self.train(was_training)
         return self.action_set.decode(labels.cpu().numpy())
+
+    @torch.no_grad()
+    def act_with_doubt(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``act``'s actions and the ensemble's doubt per frame: the std over its heads of
+        each head's expected steering (its probabilities times the buckets' steering),
+        in steering units; 0 = the heads agree. Continuous, so a quantile of it is exact."""
+        if self.ensemble_size < 2:
+            raise ValueError("act_with_doubt needs an ensemble; build the policy with ensemble >= 2.")
+        was_training = self.training
+        self.eval()
+        members = self.member_logits(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))
+        self.train(was_training)
+        steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32, device=self.device)
+        expected = torch.stack([m[0].softmax(dim=1) @ steering for m in members])  # [heads, B]
+        doubt = expected.std(dim=0, unbiased=False).cpu().numpy()
+        labels = torch.stack([logits.argmax(dim=1) for logits in _ensemble_mean(members)], dim=1).cpu().numpy()
+        return self.action_set.decode(labels), doubt
 
     # -- training ------------------------------------------------------------------
     def augment(self, frames: torch.Tensor) -> torch.Tensor:
@@ -242,12 +295,20 @@ class PolicyModule(L.LightningModule):
 
     def model_step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
         frames = self.batch_frames(batch, stage)
-        logits = self(frames)
         labels = batch["labels"]
         loss = torch.zeros((), device=frames.device)
+        if self.ensemble_size > 1:  # every head learns from the whole batch; the metrics judge their mean
+            members = self.member_logits(frames)
+            for i in range(len(members[0])):
+                weight = self._class_weights(i, labels[:, i], stage)
+                loss = loss + sum(F.cross_entropy(m[i], labels[:, i], weight=weight) for m in members) / len(members)
+            logits = _ensemble_mean(members)
+        else:
+            logits = self(frames)
         for i, (name, head_logits) in enumerate(zip(self.action_set.head_names, logits)):
             target = labels[:, i]
-            loss = loss + F.cross_entropy(head_logits, target, weight=self._class_weights(i, target, stage))
+            if self.ensemble_size == 1:
+                loss = loss + F.cross_entropy(head_logits, target, weight=self._class_weights(i, target, stage))
             metric = self.metrics[f"{stage}_acc"][i]
             metric(head_logits, target)
             self.log(f"{stage}/acc_{name}", metric, on_step=False, on_epoch=True)
@@ -287,6 +348,11 @@ class PolicyModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["policy_class"] = f"{type(self).__module__}.{type(self).__qualname__}"
         checkpoint["action_set"] = asdict(self.action_set)
+
+
+def _ensemble_mean(members: list[list[torch.Tensor]]) -> list[torch.Tensor]:
+    """The ensemble's prediction: per action head, the mean of its heads' log-probabilities."""
+    return [torch.stack([m[i].log_softmax(dim=1) for m in members]).mean(dim=0) for i in range(len(members[0]))]
 
 
 def constructor_arguments(hparams: dict[str, Any]) -> dict[str, Any]:

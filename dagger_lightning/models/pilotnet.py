@@ -27,6 +27,11 @@ class PilotNetPolicy(PolicyModule):
 
     def __init__(self, input_size: int = FRAME_SIZE, **kwargs) -> None:
         super().__init__(input_size=input_size, **kwargs)
+        if self.ensemble_size > 1:
+            raise ValueError(
+                f"PilotNetPolicy regresses one action and has no ensemble; got --model.ensemble {self.ensemble_size} "
+                "(ensembles are for FeedForwardPolicy, RecurrentPolicy, AttentionPolicy, RecurrentAttentionPolicy)."
+            )
         layers, width = [], 3
         for out, kernel, stride in (
             (24, 5, 2),
@@ -42,9 +47,8 @@ class PilotNetPolicy(PolicyModule):
             ]
             width = out
         self.trunk = nn.Sequential(*layers)
-        self._build_head()
-        # DAVE-2's 100-50-10 stack replaces the shared single hidden layer.
-        features = self.head[1].in_features
+        # DAVE-2's 100-50-10 stack, a regression head: no classification heads, class counts or accuracies.
+        features = self._feature_size()
         self.head = nn.Sequential(
             nn.Dropout(self.hparams.dropout),
             nn.Linear(features, 100),
@@ -55,32 +59,35 @@ class PilotNetPolicy(PolicyModule):
             nn.ReLU(inplace=True),
             nn.Linear(10, self.output_size),
         )
-        self._init_weights()
+        self._finish_build()
 
     @property
     def output_size(self) -> int:
         return 3 if self.action_set.predicts_pedals else 1
 
-    def forward(self, frames: torch.Tensor) -> torch.Tensor:
-        """Frames -> actions ``[B, 3]`` (or ``[B, 1]`` steering-only) inside the action box."""
+    def _logits(self, frames: torch.Tensor) -> list[torch.Tensor]:
+        """Frames -> ``[actions]``: ``[B, 3]`` (or ``[B, 1]`` steering-only) inside the action box.
+
+        One tensor in a list, as every policy's ``forward`` returns; ``compile`` wraps this too.
+        """
         raw = self.head(self.features(self.preprocess(frames)))
         steer = torch.tanh(raw[:, :1])
         if raw.shape[1] == 1:
-            return steer
-        return torch.cat([steer, torch.sigmoid(raw[:, 1:])], dim=1)
+            return [steer]
+        return [torch.cat([steer, torch.sigmoid(raw[:, 1:])], dim=1)]
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         was_training = self.training
         self.eval()
-        out = self(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)).cpu().numpy()
+        out = self(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))[0].cpu().numpy()
         self.train(was_training)
         actions = np.zeros((len(out), 3), dtype=np.float32)
         actions[:, : out.shape[1]] = out
         return actions
 
     def model_step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
-        pred = self(self.batch_frames(batch, stage))
+        pred = self(self.batch_frames(batch, stage))[0]
         target = batch["actions"][:, : pred.shape[1]]
         loss = F.mse_loss(pred, target)
         self.log_loss(stage, loss)

@@ -1,0 +1,304 @@
+"""The DAgger family as small rules: who acts at a step, and which visited states the expert labels.
+
+DAgger and its interactive variants differ in these two decisions only, so each
+is a ``Method`` (chosen with ``--dagger.method``) that hands the rollout one
+``Rule`` per round. The rollout asks the rule at every step and executes and
+stores what it says; the loop (``callback.py``) is the same for all of them.
+
+- ``dagger`` (Ross et al. 2011): a Bernoulli(beta) draw per step picks the expert
+  or the learner; the expert labels every visited state.
+- ``hg-dagger`` (Kelly et al. 2019): the learner drives; a simulated human, who
+  reads the privileged state (``PIDExpert.track_error``), takes over when the car
+  is further than ``hg_distance`` from the centre line or its heading is off by
+  more than ``hg_heading``, and hands back once both are under half of that.
+  Only the takeover steps are labelled.
+- ``ensemble-dagger`` (Menda et al. 2019): a policy with ``--model.ensemble K``
+  heads drives where its heads agree; where their doubt (the std of the heads'
+  expected steering) passes a threshold, the expert acts and labels. The
+  threshold is ``ensemble_threshold``, or, as ThriftyDAgger (Hoque et al. 2021)
+  sets it, the quantile of the doubt over the states collected in earlier rounds
+  that leaves ``ensemble_rate`` of them above it. Those are states the heads
+  trained on, where doubt is lowest, so the rate on the learner's own new states
+  comes out higher than ``ensemble_rate`` (``dagger/expert_steps`` says by how
+  much). Only the doubt gate is built, not EnsembleDAgger's second gate on the
+  learner's discrepancy from the expert.
+- ``smile`` (Ross & Bagnell 2010): pi_n = (1 - alpha)^n expert + alpha sum_j
+  (1 - alpha)^(j - 1) learner_j, j = 1..n: each round takes the new learner's
+  share from the expert's, so the oldest learner weighs most. One is drawn at
+  every step; every visited state is labelled. Training is on the aggregate, as
+  DAgger's, not on the last round's data alone.
+
+A round whose beta is 1 (round 0 of the default schedule) is the expert's
+demonstration under every method: it drives and labels everything, which is the
+behaviour-cloning start HG-DAgger and EnsembleDAgger assume.
+
+Forward training (a non-stationary policy per time segment) is not built: it
+needs a policy that knows the step and one network per segment (``docs/design.md``).
+"""
+
+from __future__ import annotations
+
+import copy
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+METHODS = ("dagger", "hg-dagger", "ensemble-dagger", "smile")
+# States of the aggregate the ensemble's doubt is measured on to set its threshold.
+_THRESHOLD_SAMPLE = 2048
+
+
+@dataclass
+class Step:
+    """A rule's decision for every env slot at one step.
+
+    Attributes:
+        expert_acts: bool [n], True where the expert's action is executed.
+        labelled: bool [n], True where the state joins the aggregate with the expert's label.
+        learner_actions: [n, 3] the learner's actions (where it ran), or None.
+    """
+
+    expert_acts: np.ndarray
+    labelled: np.ndarray
+    learner_actions: np.ndarray | None
+
+
+class Rule:
+    """One round's rule. ``episodes`` holds the slots' episodes (None for an idle slot);
+    each has ``rng`` (its own draws), ``state`` (a dict the rule may keep per episode)
+    and ``result.length`` (the step)."""
+
+    needs_learner = True
+
+    def step(self, episodes: Sequence[Any], obs: np.ndarray, track_error: np.ndarray) -> Step:
+        raise NotImplementedError
+
+
+class BetaMixing(Rule):
+    """pi = beta * expert + (1 - beta) * learner, every state labelled (validation and
+    evaluation use it with beta 0: the learner alone)."""
+
+    def __init__(self, beta: float, policy) -> None:
+        if not 0.0 <= beta <= 1.0:
+            raise ValueError(f"beta must be in [0, 1], got {beta}.")
+        if policy is None and beta < 1.0:
+            raise ValueError("A learner policy is needed when beta < 1.")
+        self.beta = beta
+        self.policy = policy
+        self.needs_learner = beta < 1.0
+
+    def step(self, episodes, obs, track_error) -> Step:
+        expert_acts = np.array([e.rng.random() < self.beta if e is not None else True for e in episodes])
+        learner = self.policy.act(obs) if self.needs_learner else None
+        return Step(expert_acts, np.ones(len(episodes), dtype=bool), learner)
+
+
+class HumanGate(Rule):
+    """HG-DAgger's takeover: the learner drives until the car strays, then the expert
+    until it is back; only the takeover states are labelled."""
+
+    def __init__(self, policy, distance: float, heading: float) -> None:
+        self.policy = policy
+        self.distance = distance
+        self.heading = heading
+
+    def step(self, episodes, obs, track_error) -> Step:
+        cross, heading = np.abs(track_error[:, 0]), np.abs(track_error[:, 1])
+        unsafe = (cross > self.distance) | (heading > self.heading)
+        safe_again = (cross < self.distance / 2) & (heading < self.heading / 2)
+        takeover = np.zeros(len(episodes), dtype=bool)
+        for slot, episode in enumerate(episodes):
+            if episode is None:
+                continue
+            held = episode.state.get("takeover", False)
+            held = (held and not safe_again[slot]) or unsafe[slot]
+            episode.state["takeover"] = takeover[slot] = held
+        return Step(takeover, takeover.copy(), self.policy.act(obs))
+
+
+class DoubtGate(Rule):
+    """EnsembleDAgger's gate: the expert acts and labels where the heads' doubt passes the threshold."""
+
+    def __init__(self, policy, threshold: float) -> None:
+        self.policy = policy
+        self.threshold = threshold
+
+    def step(self, episodes, obs, track_error) -> Step:
+        actions, doubt = self.policy.act_with_doubt(obs)
+        gated = doubt > self.threshold
+        return Step(gated, gated.copy(), actions)
+
+
+class StochasticMixture(Rule):
+    """SMILe's policy: at each step one of the expert and the past learners, drawn by weight."""
+
+    def __init__(self, policies: list, weights: np.ndarray) -> None:
+        self.policies = policies  # [learner after round 0, ..., the current one]
+        self.cumulative = np.cumsum(weights)  # expert first, then the policies in order
+
+    def step(self, episodes, obs, track_error) -> Step:
+        draws = np.array([e.rng.random() if e is not None else 0.0 for e in episodes])
+        choice = np.minimum(np.searchsorted(self.cumulative, draws, side="right"), len(self.cumulative) - 1)
+        # The drawn learner's action in each slot; the current learner's where the expert was drawn.
+        learner = self.policies[-1].act(obs)
+        for k, policy in enumerate(self.policies[:-1], start=1):
+            picked = choice == k
+            if picked.any():
+                learner[picked] = policy.act(obs[picked])
+        return Step(choice == 0, np.ones(len(episodes), dtype=bool), learner)
+
+
+class Method:
+    """A DAgger variant: its settings, its rule for each round, and what it must keep across rounds."""
+
+    name = "dagger"
+
+    def rule(self, round_index: int, beta: float, policy, aggregate=None) -> Rule:
+        """The rule of round ``round_index``; ``aggregate`` is the store of D so far."""
+        return BetaMixing(beta, policy)
+
+    def round_metrics(self, round_index: int) -> dict[str, float]:
+        """What the method chose for a round, for the loggers and history.json."""
+        return {}
+
+    def check(self, policy) -> None:
+        """Refuse a policy the method cannot drive (raise ``ValueError``)."""
+
+    def state_dict(self) -> dict[str, Any]:
+        return {}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        pass
+
+
+class HGDAgger(Method):
+    name = "hg-dagger"
+
+    def __init__(self, distance: float, heading: float) -> None:
+        if distance <= 0 or heading <= 0:
+            raise ValueError(f"dagger.hg_distance and dagger.hg_heading must be > 0, got {distance} and {heading}.")
+        self.distance = distance
+        self.heading = heading
+
+    def rule(self, round_index, beta, policy, aggregate=None) -> Rule:
+        return BetaMixing(1.0, policy) if beta >= 1.0 else HumanGate(policy, self.distance, self.heading)
+
+
+class EnsembleDAgger(Method):
+    name = "ensemble-dagger"
+
+    def __init__(self, threshold: float | None, rate: float, seed: int) -> None:
+        if threshold is None and not 0.0 < rate < 1.0:
+            raise ValueError(f"dagger.ensemble_rate must be in (0, 1), got {rate}.")
+        if threshold is not None and threshold < 0:
+            raise ValueError(f"dagger.ensemble_threshold must be >= 0, got {threshold}.")
+        self.threshold = threshold
+        self.rate = rate
+        self.seed = seed
+        self.thresholds: dict[int, float] = {}  # per round, for the record
+
+    def check(self, policy) -> None:
+        if getattr(policy, "ensemble_size", 1) < 2:
+            raise ValueError(
+                "dagger.method ensemble-dagger needs a policy with several heads; "
+                "set --model.ensemble 5 (or any K >= 2)."
+            )
+
+    def rule(self, round_index, beta, policy, aggregate=None) -> Rule:
+        if beta >= 1.0:
+            return BetaMixing(1.0, policy)
+        threshold = self.threshold
+        if threshold is None:
+            threshold = self._calibrate(round_index, policy, aggregate)
+        self.thresholds[round_index] = threshold
+        return DoubtGate(policy, threshold)
+
+    def round_metrics(self, round_index: int) -> dict[str, float]:
+        return {"ensemble_threshold": self.thresholds[round_index]} if round_index in self.thresholds else {}
+
+    def _calibrate(self, round_index: int, policy, aggregate) -> float:
+        """The doubt that ``rate`` of the earlier rounds' states pass (ThriftyDAgger's tau).
+
+        Only earlier rounds: the round's own episodes, some kept from before a crash or
+        committed by a faster DDP rank, would make the threshold depend on timing.
+        """
+        frames = _sample_frames(aggregate, _THRESHOLD_SAMPLE, (self.seed, round_index), round_index)
+        doubts = np.concatenate([policy.act_with_doubt(frames[i : i + 256])[1] for i in range(0, len(frames), 256)])
+        return float(np.quantile(doubts, 1.0 - self.rate))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"thresholds": {str(k): v for k, v in self.thresholds.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.thresholds = {int(k): float(v) for k, v in state.get("thresholds", {}).items()}
+
+
+class SMILe(Method):
+    name = "smile"
+
+    def __init__(self, alpha: float) -> None:
+        if not 0.0 < alpha <= 1.0:
+            raise ValueError(f"dagger.smile_alpha must be in (0, 1], got {alpha}.")
+        self.alpha = alpha
+        self.snapshots: dict[int, dict[str, Any]] = {}  # round -> the learner's weights when it was collected
+
+    def weights(self, learners: int) -> np.ndarray:
+        """Expert first, then the learners oldest first: (1-a)^n, then a (1-a)^(j-1) for j = 1..n."""
+        a, n = self.alpha, learners
+        return np.array([(1 - a) ** n] + [a * (1 - a) ** j for j in range(n)])
+
+    def rule(self, round_index, beta, policy, aggregate=None) -> Rule:
+        if beta >= 1.0 or round_index == 0:
+            return BetaMixing(1.0, policy)
+        self.snapshots[round_index] = {k: v.detach().clone() for k, v in policy.state_dict().items()}
+        learners = []
+        for r in sorted(self.snapshots)[:-1]:
+            past = copy.deepcopy(policy)
+            past._compiled_forward = None  # a copied torch.compile wrapper would still call the live module
+            past.load_state_dict(self.snapshots[r])
+            learners.append(past)
+        return StochasticMixture([*learners, policy], self.weights(len(learners) + 1))
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"snapshots": {str(k): v for k, v in self.snapshots.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.snapshots = {int(k): v for k, v in state.get("snapshots", {}).items()}
+
+
+def make_method(
+    name: str,
+    hg_distance: float = 5.5,
+    hg_heading: float = 0.6,
+    ensemble_threshold: float | None = None,
+    ensemble_rate: float = 0.2,
+    smile_alpha: float = 0.5,
+    seed: int = 0,
+) -> Method:
+    """The method called ``name``, with its settings (the callback's ``dagger.*`` flags)."""
+    if name == "dagger":
+        return Method()
+    if name == "hg-dagger":
+        return HGDAgger(hg_distance, hg_heading)
+    if name == "ensemble-dagger":
+        return EnsembleDAgger(ensemble_threshold, ensemble_rate, seed)
+    if name == "smile":
+        return SMILe(smile_alpha)
+    raise ValueError(f"Unknown dagger.method {name!r}; valid: {', '.join(METHODS)}.")
+
+
+def _sample_frames(aggregate, count: int, seed: tuple[int, ...], before_round: int) -> np.ndarray:
+    """Up to ``count`` frames of the rounds before ``before_round``, drawn without replacement from ``seed``."""
+    arrays = [a for shard, a in zip(aggregate.shards(), aggregate.open()) if shard["round"] < before_round]
+    sizes = np.array([len(meta) for _, meta in arrays], dtype=np.int64)
+    if sizes.sum() == 0:
+        raise RuntimeError(
+            f"No states before round {before_round} to set the ensemble's threshold on; "
+            "give --dagger.ensemble_threshold or start with a demonstration round (beta 1)."
+        )
+    rows = np.sort(np.random.default_rng(list(seed)).choice(sizes.sum(), min(count, sizes.sum()), replace=False))
+    starts = np.concatenate([[0], np.cumsum(sizes)])
+    shard = np.searchsorted(starts, rows, side="right") - 1
+    return np.stack([arrays[s][0][r - starts[s]] for s, r in zip(shard, rows)])

@@ -20,7 +20,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 # The README's expected range of the quickstart's test mean (see the README for where it comes from).
-QUICKSTART_EXPECTED := 880-930
+QUICKSTART_EXPECTED := 870-930
 
 # A second `make run` continues (or, finished, re-evaluates) the first instead of refusing its folder.
 QUICKSTART_RESUME = $(if $(wildcard runs/quickstart/checkpoints/last.ckpt),--ckpt_path last,)

@@ -3,7 +3,8 @@
 # Measured (2 cores, 2026-12-13): fit + evaluate 12m28s, best checkpoint 917.7 +- 11.1
 # (min 878.4, 19/20 laps) over test seeds 1000-1019; validation return 918-924 from round 1 on.
 # Again (2026-12-14, seed 0, the same fit and `evaluate --episodes 40 --seed 1000`): 877.6 +- 148.0
-# (min 260.6, 36/40 laps) over test seeds 1000-1039; validation 923-925 from round 2 on.
+# (min 260.6, 36/40 laps) over test seeds 1000-1039; validation 923-925 from round 2 on. Seed 1
+# (--dagger.seed 1): 919.5 +- 11.7 (min 888.8, 36/40 laps). Over seeds 0-1: 898.6 +- 21.0.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

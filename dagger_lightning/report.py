@@ -360,7 +360,8 @@ def _method_rank(run: RunData) -> tuple[int, str]:
 
 def label_efficiency(runs: list[RunData]) -> list[str]:
     lines = ["## Label efficiency: test return against the expert labels spent", ""]
-    evaluated = sorted(((r, _normal_episodes(r)) for r in runs if _normal_episodes(r)),
+    episodes_of = {r.folder: _normal_episodes(r) for r in runs}
+    evaluated = sorted(((r, episodes_of[r.folder]) for r in runs if episodes_of[r.folder]),
                        key=lambda x: (_method_rank(x[0]), labels_of(x[0])))  # fmt: skip
     if not evaluated:
         return [*lines, "_No evaluations on the normal palette found._", ""]

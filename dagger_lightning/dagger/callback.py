@@ -40,7 +40,7 @@ import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_info
 
-from dagger_lightning.dagger.methods import make_method
+from dagger_lightning.dagger.methods import ENSEMBLE_RATE, HG_DISTANCE, HG_HEADING, SMILE_ALPHA, make_method
 from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.dagger.schedules import BetaSchedule
 from dagger_lightning.data.datamodule import AggregatedDataModule
@@ -138,11 +138,11 @@ class DAggerCallback(L.Callback):
         seed: int = 0,
         log_video: bool = True,
         method: str = "dagger",
-        hg_distance: float = 5.5,
-        hg_heading: float = 0.6,
+        hg_distance: float = HG_DISTANCE,
+        hg_heading: float = HG_HEADING,
         ensemble_threshold: float | None = None,
-        ensemble_rate: float = 0.2,
-        smile_alpha: float = 0.5,
+        ensemble_rate: float = ENSEMBLE_RATE,
+        smile_alpha: float = SMILE_ALPHA,
         test_episodes: int = 0,
     ) -> None:
         super().__init__()
@@ -170,7 +170,10 @@ class DAggerCallback(L.Callback):
         self.seed = seed
         self.log_video = log_video
         self.test_episodes = test_episodes
-        self.method = make_method(method, hg_distance, hg_heading, ensemble_threshold, ensemble_rate, smile_alpha, seed)
+        self.method = make_method(
+            method, seed, hg_distance=hg_distance, hg_heading=hg_heading, ensemble_threshold=ensemble_threshold,
+            ensemble_rate=ensemble_rate, smile_alpha=smile_alpha,
+        )  # fmt: skip
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written

@@ -46,6 +46,8 @@ from typing import Any
 import numpy as np
 
 METHODS = ("dagger", "hg-dagger", "ensemble-dagger", "smile")
+# The methods' default settings (the callback's flags default to these).
+HG_DISTANCE, HG_HEADING, ENSEMBLE_RATE, SMILE_ALPHA = 5.5, 0.6, 0.2, 0.5
 # States of the aggregate the ensemble's doubt is measured on to set its threshold.
 _THRESHOLD_SAMPLE = 2048
 
@@ -268,24 +270,18 @@ class SMILe(Method):
         self.snapshots = {int(k): v for k, v in state.get("snapshots", {}).items()}
 
 
-def make_method(
-    name: str,
-    hg_distance: float = 5.5,
-    hg_heading: float = 0.6,
-    ensemble_threshold: float | None = None,
-    ensemble_rate: float = 0.2,
-    smile_alpha: float = 0.5,
-    seed: int = 0,
-) -> Method:
-    """The method called ``name``, with its settings (the callback's ``dagger.*`` flags)."""
+def make_method(name: str, seed: int = 0, **settings: Any) -> Method:
+    """The method called ``name``; ``settings`` are the callback's ``dagger.*`` flags of that method
+    (``hg_distance``, ``hg_heading``, ``ensemble_threshold``, ``ensemble_rate``, ``smile_alpha``),
+    defaulting to the constants above."""
     if name == "dagger":
         return Method()
     if name == "hg-dagger":
-        return HGDAgger(hg_distance, hg_heading)
+        return HGDAgger(settings.get("hg_distance", HG_DISTANCE), settings.get("hg_heading", HG_HEADING))
     if name == "ensemble-dagger":
-        return EnsembleDAgger(ensemble_threshold, ensemble_rate, seed)
+        return EnsembleDAgger(settings.get("ensemble_threshold"), settings.get("ensemble_rate", ENSEMBLE_RATE), seed)
     if name == "smile":
-        return SMILe(smile_alpha)
+        return SMILe(settings.get("smile_alpha", SMILE_ALPHA))
     raise ValueError(f"Unknown dagger.method {name!r}; valid: {', '.join(METHODS)}.")
 
 

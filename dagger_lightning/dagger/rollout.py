@@ -61,8 +61,8 @@ class ExpertLabels(gym.Wrapper):
         return obs, reward, terminated, truncated, info
 
     def _label(self, info: dict) -> None:
-        info["expert_action"] = self.expert(self.env)
-        info["track_error"] = self.expert.track_error(self.env)  # for the gated methods' "human"
+        # The track error is for the gated methods' simulated "human".
+        info["expert_action"], info["track_error"] = self.expert.label(self.env)
 
 
 @dataclass

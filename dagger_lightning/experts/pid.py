@@ -215,9 +215,13 @@ class PIDExpert:
     # -- control ------------------------------------------------------------
     def __call__(self, env: gym.Env) -> np.ndarray:
         """The expert's continuous action for the env's current state."""
+        return self.label(env)[0]
+
+    def label(self, env: gym.Env) -> tuple[np.ndarray, np.ndarray]:
+        """The action and ``track_error`` at once: both need the car's place on the line, found once."""
         steer, index, line, speed = self._steer(env)
         gas, brake = self._pedals(env, index, line, speed)
-        return np.array([steer, gas, brake], dtype=np.float32)
+        return np.array([steer, gas, brake], dtype=np.float32), self._track_error(env, index)
 
     def pedals(self, env: gym.Env) -> tuple[float, float]:
         """The speed loop alone (gas, brake): the cruise control of steering-only mode."""
@@ -233,8 +237,14 @@ class PIDExpert:
         car = env.unwrapped.car
         theta = car.hull.angle
         forward = np.array([-math.sin(theta), math.cos(theta)])
+        return self._track_error(env, self._nearest(self.racing_line(env), np.array(car.hull.position), forward, car))
+
+    @staticmethod
+    def _track_error(env: gym.Env, index: int) -> np.ndarray:
+        car = env.unwrapped.car
+        theta = car.hull.angle
+        forward = np.array([-math.sin(theta), math.cos(theta)])
         position = np.array(car.hull.position)
-        index = self._nearest(self.racing_line(env), position, forward, car)
         track = env.unwrapped.track
         n = len(track)
         centre, ahead = np.array(track[index][2:4]), np.array(track[(index + 1) % n][2:4])

@@ -1,10 +1,11 @@
-"""The command line: ``python -m dagger_lightning {fit,validate,evaluate,report,sweep} ...``.
+"""The command line: ``python -m dagger_lightning {fit,validate,evaluate,report,sweep,export,drive} ...``.
 
 ``fit`` and friends are LightningCLI: every constructor argument of the model,
 the datamodule, the trainer and the DAgger callback (``--dagger.*``) is a flag
 and a config key. ``evaluate`` measures the expert or a checkpoint, ``report``
 writes the paper's tables and graphs from runs, ``sweep`` runs the paper's
-experiments and the report.
+experiments and the report, ``export`` writes a run's aggregate as a Minari dataset,
+``drive`` lets a human take over from the learner at the keyboard.
 
     python -m dagger_lightning fit --config configs/quickstart.yaml --dagger.rounds 5
     python -m dagger_lightning evaluate --ckpt_path runs/quickstart/checkpoints/best.ckpt
@@ -38,6 +39,8 @@ EXTRA_COMMANDS = {
     "evaluate": "measure the expert or a checkpoint on test seeds, on one palette or all",
     "report": "the paper's tables and graphs from finished runs",
     "sweep": "the paper's experiments (4 architectures x regularisation, DAgger vs BC), then the report",
+    "export": "write a run's aggregate as a Minari dataset (fit --data.minari_dataset trains from one)",
+    "drive": "the learner drives, you take over with the arrow keys; your takeovers become training data",
 }
 
 
@@ -197,6 +200,10 @@ def _extra_command(name: str):
         from dagger_lightning.evaluation.evaluate import main
     elif name == "report":
         from dagger_lightning.report import main
+    elif name == "export":
+        from dagger_lightning.export import main
+    elif name == "drive":
+        from dagger_lightning.drive import main
     else:
         from dagger_lightning.sweep import main
     return main

@@ -580,6 +580,47 @@ def write_report(folders: list[Path], output: Path) -> Path:
     return path
 
 
+def markdown_tables(text: str) -> dict[str, tuple[list[str], list[list[str]]]]:
+    """The tables of a report: {the heading above each: (columns, rows)}, cells as written."""
+    tables: dict[str, tuple[list[str], list[list[str]]]] = {}
+    heading, lines = "report", text.splitlines()
+    for i, line in enumerate(lines):
+        if line.startswith("## "):
+            heading = line[3:].split(":")[0].strip()
+        is_header = line.startswith("|") and i + 1 < len(lines) and lines[i + 1].startswith("|---")
+        if is_header and heading not in tables:
+            cells = [[c.strip() for c in row.strip().strip("|").split("|")] for row in lines[i:]]
+            rows = []
+            for row, raw in zip(cells[2:], lines[i + 2 :]):
+                if not raw.startswith("|"):
+                    break
+                rows.append(row)
+            tables[heading] = (cells[0], rows)
+    return tables
+
+
+def log_to_wandb(output: Path, folder: str) -> str:
+    """The report's tables (``wandb.Table``), graphs (``wandb.Image``) and files (a "report"
+    artefact) in one W&B run under ``folder`` (offline unless WANDB_MODE says otherwise); its folder."""
+    import os
+
+    import wandb
+
+    Path(folder).mkdir(parents=True, exist_ok=True)
+    run = wandb.init(project="dagger_lightning", job_type="report", dir=folder, name="report",
+                     mode=os.environ.get("WANDB_MODE", "offline"))  # fmt: skip
+    for name, (columns, rows) in markdown_tables((output / "report.md").read_text()).items():
+        run.log({f"report/{name}": wandb.Table(columns=columns, data=rows)})
+    for png in sorted(output.glob("*.png")):
+        run.log({f"report/{png.stem}": wandb.Image(str(png))})
+    artifact = wandb.Artifact("report", type="report", description="report.md and its graphs")
+    artifact.add_dir(str(output))
+    run.log_artifact(artifact)
+    run.finish()
+    wandb.teardown()  # waits for W&B's service to write the run out (finish alone may return first)
+    return str(Path(run.dir).parent)
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="python -m dagger_lightning report",
@@ -587,6 +628,12 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("runs", nargs="+", type=Path, help="run folders, or folders that hold run folders")
     parser.add_argument("--output", required=True, type=Path, help="folder for report.md and the PNGs")
+    parser.add_argument(
+        "--wandb",
+        metavar="FOLDER",
+        default=None,
+        help="also log the tables, graphs and files to a W&B run in FOLDER (offline unless WANDB_MODE=online)",
+    )
     args = parser.parse_args(argv)
     try:
         if args.output.exists() and not args.output.is_dir():
@@ -597,4 +644,6 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(path.read_text())
     print(f"Wrote {path}", file=sys.stderr)
+    if args.wandb:
+        print(f"W&B run: {log_to_wandb(args.output, args.wandb)}", file=sys.stderr)
     return 0

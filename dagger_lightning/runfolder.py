@@ -100,8 +100,9 @@ class RunLock:
     file holds the holder's PID, so the refusal can name it.
     """
 
-    def __init__(self, folder: str | Path) -> None:
+    def __init__(self, folder: str | Path, advice: str = "or pass another --trainer.default_root_dir") -> None:
         self.folder = Path(folder)
+        self.advice = advice
         self._fd: int | None = None
 
     def acquire(self) -> RunLock:
@@ -113,8 +114,7 @@ class RunLock:
             holder = os.pread(fd, 32, 0).decode(errors="replace").strip() or "unknown"
             os.close(fd)
             raise RunLockedError(
-                f"The run folder {str(self.folder)!r} is in use by process {holder}; wait for it to end, "
-                "or pass another --trainer.default_root_dir."
+                f"The run folder {str(self.folder)!r} is in use by process {holder}; wait for it to end, {self.advice}."
             ) from None
         os.ftruncate(fd, 0)
         os.pwrite(fd, f"{os.getpid()}\n".encode(), 0)

@@ -6,7 +6,8 @@
 - development: ``DEVELOPMENT_BASE`` to ``TRAIN_BASE``: tracks for comparing recipes and
   settings while tuning them (``evaluate --seed 900000``); a recipe is chosen on these,
   and its test-seed figure is measured once, after;
-- training: ``TRAIN_BASE`` and up, one block per (run seed, round, rank).
+- training: ``TRAIN_BASE`` and up, one block per (run seed, round, rank); rank
+  ``HUMAN_RANK``'s block holds the tracks a human drives (``drive``).
 
 Test seeds are used for nothing but the final figures: no gain, recipe or
 checkpoint is chosen on them.
@@ -21,6 +22,7 @@ TRAIN_BASE = 1_000_000
 # Sizes of the training blocks: at most this many episodes per rank and round,
 # ranks per round and rounds per run seed.
 _EPISODES, _RANKS, _ROUNDS = 10_000, 100, 1_000
+HUMAN_RANK = _RANKS - 1  # the block of `drive`'s tracks (a run never has 100 ranks)
 
 
 def validation_seeds(count: int) -> list[int]:
@@ -37,6 +39,11 @@ def training_seeds(run_seed: int, round_index: int, rank: int, count: int) -> li
         )
     block = ((run_seed * _ROUNDS + round_index) * _RANKS + rank) * _EPISODES
     return [TRAIN_BASE + block + i for i in range(count)]
+
+
+def human_seeds(run_seed: int, round_index: int, count: int) -> list[int]:
+    """Seeds of the tracks a human drives before round ``round_index`` of a run (``drive``)."""
+    return training_seeds(run_seed, round_index, HUMAN_RANK, count)
 
 
 def check_test_seed(seed: int, episodes: int) -> None:

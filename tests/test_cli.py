@@ -67,4 +67,4 @@ def test_top_level_help_lists_every_command(capsys):
         out = capsys.readouterr().out
         assert out.startswith("usage: ") and "COMMAND [--help]" in out.splitlines()[0]
         commands = [line.split()[0] for line in out.split("commands:")[1].splitlines() if line.startswith("  ")]
-        assert commands == ["fit", "validate", "test", "predict", "evaluate", "report", "sweep"]
+        assert commands == ["fit", "validate", "test", "predict", "evaluate", "report", "sweep", "export", "drive"]

@@ -28,8 +28,13 @@ TINY = [
 ]  # fmt: skip
 
 
-def fit(root, *extra):
-    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(root), *extra]
+# W&B costs a tiny fit ~1.6 s of its ~12; only the runs whose W&B files a test reads keep it.
+NO_WANDB = ["--trainer.logger", "false"]
+
+
+def fit(root, *extra, wandb=False):
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(root),
+           *([] if wandb else NO_WANDB), *extra]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-3000:]
     return done
@@ -38,7 +43,7 @@ def fit(root, *extra):
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("dagger")
-    fit(root)
+    fit(root, wandb=True)
     return root
 
 
@@ -104,7 +109,8 @@ def test_fresh_run_refuses_a_folder_with_data(run):
 
 
 def _killed_fit(root, crash_at, *extra):
-    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(root), *extra]
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(root),
+           *NO_WANDB, *extra]  # fmt: skip
     env = {**os.environ, "DAGGER_LIGHTNING_CRASH_AT": crash_at}
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == -signal.SIGKILL, f"{crash_at} was not reached: {done.stderr[-2000:]}"
@@ -121,8 +127,9 @@ def _model_and_dagger_state(root):
 
 def test_sigkill_anywhere_then_resume_gives_the_uninterrupted_run(run, tmp_path):
     last = ["--ckpt_path", "last"]
-    # Writes in round 0: the resume point (1), episode 0's frames, meta and manifest (2-4), episode 1's frames (5).
-    assert _killed_fit(tmp_path, "file-write:5") == ["r000-k00-e0000"]
+    # Writes in round 0: the resume point (1), episode 0's frames, meta, final frame and manifest (2-5), episode
+    # 1's frames (6).
+    assert _killed_fit(tmp_path, "file-write:6") == ["r000-k00-e0000"]
     assert list((tmp_path / "data").glob(".r000-k00-e0001.frames.npy.*.tmp")), "the kill was not mid-write"
     # Resumed: round 0's missing episode, training, then killed after round 1's first episode.
     assert _killed_fit(tmp_path, "episode-committed:2", *last) == ["r000-k00-e0000", "r000-k00-e0001", "r001-k00-e0000"]
@@ -306,9 +313,10 @@ def test_smile_survives_sigkill_and_counts_its_labels(tmp_path):
 
 
 def test_full_disk_stops_with_one_sentence_and_resume_ends_as_the_uninterrupted_run(run, tmp_path):
-    # Writes in round 0: the resume point (1), episode 0's frames, meta and manifest (2-4), episode 1's (5-7).
+    # Writes in round 0: the resume point (1), episode 0's frames, meta, final frame and manifest (2-5),
+    # episode 1's (6-9).
     cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(tmp_path)]
-    env = {**os.environ, "DAGGER_LIGHTNING_DISK_FULL_AT": "file-write:6"}  # episode 1's meta
+    env = {**os.environ, "DAGGER_LIGHTNING_DISK_FULL_AT": "file-write:7"}  # episode 1's meta
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
     assert done.returncode == 2
     last = done.stderr.strip().splitlines()[-1]
@@ -335,3 +343,143 @@ def test_a_file_size_limit_is_one_sentence_and_leaves_nothing_half_written(tmp_p
     last = done.stderr.strip().splitlines()[-1]
     assert last.startswith(f"error: No space left to write '{tmp_path / 'checkpoints' / 'last.ckpt'}'"), last
     assert not list(tmp_path.rglob(".*.tmp")) and not (tmp_path / "checkpoints" / "last.ckpt").exists()
+
+
+# -- Minari: export the aggregate, load it with minari, train from it --------------------
+@pytest.fixture
+def minari_home(tmp_path, monkeypatch):
+    monkeypatch.setenv("MINARI_DATASETS_PATH", str(tmp_path / "minari"))  # the subprocesses inherit it
+    return tmp_path / "minari"
+
+
+def _cli(*args, timeout=600):
+    return subprocess.run([sys.executable, "-m", "dagger_lightning", *args], capture_output=True, text=True,
+                          timeout=timeout)  # fmt: skip
+
+
+def test_minari_export_round_trips_frames_actions_rewards_and_extras(run, minari_home):
+    import minari
+
+    done = _cli("export", str(run), "--dataset-id", "dagger_lightning/tiny-v0", "--no_progress")
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "4 episodes, 480 steps" in done.stdout
+    dataset = minari.load_dataset("dagger_lightning/tiny-v0")
+    assert str(minari_home) in dataset.spec.data_path
+    assert dataset.total_episodes == 4 and dataset.total_steps == 480
+    assert "PID expert" in dataset.storage.metadata["description"]
+    stored = list(AggregateStore(run / "data").episodes())
+    metadata = list(dataset.storage.get_episode_metadata(range(4)))
+    for episode, mine, meta in zip(dataset.iterate_episodes(), stored, metadata):
+        np.testing.assert_array_equal(episode.observations[:-1], mine.frames)  # lossless
+        np.testing.assert_array_equal(episode.observations[-1], mine.final_frame)
+        np.testing.assert_array_equal(episode.actions, mine.meta["expert_action"])
+        np.testing.assert_array_equal(episode.rewards, mine.meta["reward"].astype(np.float64))
+        assert not episode.terminations.any() and episode.truncations[-1] and episode.truncations.sum() == 1
+        np.testing.assert_array_equal(episode.infos["learner_acted"][:-1], mine.meta["learner_acted"].astype(bool))
+        assert list(episode.infos["step"]) == list(range(121))
+        assert meta["seed"] == int(mine.meta["seed"][0]) and meta["options"] == {"palette": "normal"}
+    rounds = [int(e.infos["round"][0]) for e in dataset.iterate_episodes()]
+    assert rounds == [0, 0, 1, 1] and sum(e.infos["learner_acted"].sum() for e in dataset.iterate_episodes()) > 0
+    # The id is taken: refused in one sentence, the dataset untouched; --force replaces it.
+    again = _cli("export", str(run), "--dataset-id", "dagger_lightning/tiny-v0", "--no_progress")
+    assert again.returncode == 2 and again.stderr.strip().splitlines()[-1].startswith(
+        "error: A Minari dataset 'dagger_lightning/tiny-v0' exists already")  # fmt: skip
+    assert minari.load_dataset("dagger_lightning/tiny-v0").total_steps == 480
+
+
+def test_behaviour_cloning_from_a_minari_dataset(run, minari_home, tmp_path):
+    from dagger_lightning.data.minari_io import export_run
+
+    export_run(run, "dagger_lightning/bc-v0", progress=False)
+    root = tmp_path / "bc"
+    done = _cli("fit", "--config", "configs/quickstart.yaml", "--data.minari_dataset", "dagger_lightning/bc-v0",
+                "--dagger.rounds", "1", "--dagger.epochs_per_round", "1", "--dagger.validation_episodes", "1",
+                "--dagger.max_episode_steps", "60", "--dagger.num_envs", "1", "--trainer.enable_progress_bar",
+                "false", "--trainer.default_root_dir", str(root))  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    imported = list(AggregateStore(root / "data").episodes())
+    original = list(AggregateStore(run / "data").episodes())
+    assert len(imported) == 4  # D_0 is the dataset: no expert rollouts in round 0
+    for mine, theirs in zip(imported, original):
+        np.testing.assert_array_equal(mine.frames, theirs.frames)
+        np.testing.assert_array_equal(mine.meta["label"], theirs.meta["label"])  # same action set, same labels
+        assert mine.meta["palette"][0] == b"normal" and mine.meta["round"][0] == 0
+    history = json.loads((root / "history.json").read_text())
+    assert history["labels"][0]["labels"] == 480 and len(history["rounds"]) == 1
+    assert (root / "checkpoints" / "best.ckpt").is_file()
+
+
+def test_a_dataset_of_another_shape_or_none_is_refused_in_one_sentence(minari_home, tmp_path):
+    import gymnasium as gym
+    import minari
+    from minari.data_collector import EpisodeBuffer
+
+    from dagger_lightning.data.minari_io import load_checked
+
+    box = gym.spaces.Box(-1, 1, (4,), np.float32)
+    buffer = EpisodeBuffer(observations=np.zeros((3, 4), np.float32), actions=np.zeros((2, 4), np.float32),
+                           rewards=[0.0, 0.0], terminations=[False, True], truncations=[False, False])  # fmt: skip
+    minari.create_dataset_from_buffers("other/pendulum-v0", [buffer], observation_space=box, action_space=box)
+    with pytest.raises(ValueError, match=r"^Minari dataset 'other/pendulum-v0' has observations Box.*needs"):
+        load_checked("other/pendulum-v0")
+    done = _cli("fit", "--config", "configs/quickstart.yaml", "--data.minari_dataset", "other/missing-v0",
+                "--trainer.default_root_dir", str(tmp_path / "run"))  # fmt: skip
+    assert done.returncode == 2
+    last = done.stderr.strip().splitlines()[-1]
+    assert last.startswith("error: --data.minari_dataset 'other/missing-v0' is not a local Minari dataset"), last
+    assert "other/pendulum-v0" in last and not (tmp_path / "run" / "data").exists()
+
+
+def test_export_waits_for_no_writer(run, minari_home):
+    from dagger_lightning.data.minari_io import export_run
+    from dagger_lightning.runfolder import RunLock, RunLockedError
+
+    with RunLock(run):  # a fit still writing the folder
+        with pytest.raises(RunLockedError, match=f"in use by process {os.getpid()}; wait for it to end, then export"):
+            export_run(run, "dagger_lightning/locked-v0", progress=False)
+
+
+# -- a human at the keyboard: `drive`, then `fit --ckpt_path last` trains on the takeovers ------
+def test_drive_records_the_takeovers_and_fit_continues_with_them(run, tmp_path):
+    root = tmp_path / "run"
+    shutil.copytree(run, root, ignore=shutil.ignore_patterns("wandb"))
+    keys = tmp_path / "keys.json"  # posted into pygame's event queue, as the keyboard's events are
+    keys.write_text(json.dumps([[20, "press", "up"], [20, "press", "left"], [45, "release", "left"],
+                                [60, "release", "up"], [80, "press", "down"], [90, "release", "down"]]))  # fmt: skip
+    shot = tmp_path / "drive.png"
+    done = _cli("drive", "--ckpt_path", str(root / "checkpoints" / "last.ckpt"), "--keys", str(keys), "--fps", "0",
+                "--max_episode_steps", "120", "--screenshot", str(shot))  # fmt: skip
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "50 takeover states recorded" in done.stdout and shot.stat().st_size > 10_000
+    store = AggregateStore(root / "data")
+    (human,) = [s for s in store.shards() if s.get("source") == "human"]
+    assert human["name"] == "r002-k00-h0000" and human["rows"] == 50  # before round 2, the one to collect next
+    (episode,) = [e for e in store.episodes() if e.shard == human["name"]]
+    assert list(episode.meta["step"]) == [*range(20, 60), *range(80, 90)]
+    assert not episode.meta["learner_acted"].any()
+    expected = np.array([[-1, 1, 0]] * 25 + [[0, 1, 0]] * 15 + [[0, 0, 0.8]] * 10, dtype=np.float32)
+    np.testing.assert_array_equal(episode.meta["expert_action"], expected)  # the human's actions are the labels
+    steer = episode.meta["label"][:, 0]
+    assert steer[0] == 0 and steer[30] == 5 and episode.final_frame is not None
+    # Continued with one more round: round 2 is collected, and the takeovers are kept and trained on.
+    fit(root, "--ckpt_path", "last", "--dagger.rounds", "3")
+    history = json.loads((root / "history.json").read_text())
+    assert [r["round"] for r in history["rounds"]] == [0, 1, 2]
+    assert history["labels"][2]["labels"] == 240 + 50  # two 120-step episodes and the takeovers
+    assert history["rounds"][2]["dataset_size"] == 480 + 240 + 50
+    assert human["name"] in {s["name"] for s in AggregateStore(root / "data").shards()}
+
+
+def test_drive_refuses_a_missing_checkpoint_or_a_bad_key_script_in_one_sentence(run, tmp_path, capsys):
+    from dagger_lightning.drive import main as drive_main
+
+    missing = str(tmp_path / "nope.ckpt")
+    assert drive_main(["--ckpt_path", missing]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == f"error: --ckpt_path {missing!r} does not exist; pass a checkpoint `fit` wrote."
+    keys = tmp_path / "keys.json"
+    keys.write_text('[[3, "press", "space"]]')
+    assert drive_main(["--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--keys", str(keys)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: --keys {str(keys)!r} is not a list of [step, 'press'|'release', one of left"), err
+    assert not list((run / "data").glob("*-h*"))  # nothing recorded

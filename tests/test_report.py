@@ -90,6 +90,25 @@ def test_output_that_is_a_file_is_refused(swept, tmp_path, capsys):
     assert target.read_text() == "keep me"
 
 
+def test_report_to_wandb_logs_each_table_graph_and_the_files(swept, tmp_path):
+    from dagger_lightning.report import markdown_tables
+
+    output, _ = swept
+    assert report_main([str(output), "--output", str(tmp_path / "report"), "--wandb", str(tmp_path / "wb")]) == 0
+    tables = markdown_tables((tmp_path / "report" / "report.md").read_text())
+    assert {"Table 1", "Table 2", "Table 3", "Runs"} <= set(tables)
+    columns, rows = tables["Table 1"]
+    assert columns[:2] == ["architecture", "regularisation"] and len(rows) == 3
+    assert all(len(row) == len(columns) for row in rows)
+    (blob,) = (tmp_path / "wb").glob("wandb/offline-run-*/run-*.wandb")
+    data = blob.read_bytes()
+    for key in ("report/Table 1", "report/Table 3", "report/return_vs_round", "report.md"):
+        assert key.encode() in data, key
+    pngs = sorted(p.name for p in (tmp_path / "report").glob("*.png"))
+    staged = [p.name for p in (tmp_path / "wb").glob("wandb/offline-run-*/files/media/images/report/*.png")]
+    assert len(staged) == len(pngs) > 3
+
+
 def test_runs_of_several_seeds_become_mean_and_std():
     from dagger_lightning.report import _cell
 

@@ -3,6 +3,7 @@
 import os
 
 import numpy as np
+import pytest
 import torch
 
 from dagger_lightning.actions import ActionSet
@@ -56,3 +57,20 @@ def test_sync_and_async_vector_envs_with_several_envs_give_the_same_episodes():
         )
     assert outcomes[0] == outcomes[1] == outcomes[2]
     assert {o[1] for o in outcomes[0][:4]} == {"normal", "random"}
+
+
+def test_records_keep_each_steps_reward_and_the_observation_after_the_last_step():
+    # What a Minari episode needs beyond the labels: T rewards and the (T + 1)-th observation.
+    envs = make_vector_env(1, "normal", 30)
+    try:
+        (result,) = rollout(envs, [7], policy=None, beta=1.0, keep_frames=True)
+        envs.reset(seed=7)
+        replay = [envs.step(result.record.expert_actions[t : t + 1]) for t in range(30)]
+    finally:
+        envs.close()
+    record = result.record
+    assert len(record) == 30 and record.terminated is False  # cut by the step limit: truncated
+    assert float(record.rewards.sum()) == pytest.approx(result.episode_return, abs=1e-4)
+    np.testing.assert_array_equal(record.rewards, np.array([r[1][0] for r in replay], dtype=np.float32))
+    np.testing.assert_array_equal(record.final_frame, replay[-1][0][0])
+    assert not np.array_equal(record.final_frame, record.frames[-1])

@@ -348,13 +348,17 @@ class DAggerCallback(L.Callback):
         # Resuming: D is what the checkpoint committed, plus the episodes the round
         # being collected had finished before the crash.
         if trainer.is_global_zero:
-            keep = set(self.shards)
+            keep = set(self.shards) | {s["name"] for s in store.shards() if s.get("source") == "human"}  # `drive`
             if self.collecting is not None:
                 keep |= {s["name"] for s in store.shards() if s["round"] == self.collecting}
             store.keep_only(sorted(keep))
         trainer.strategy.barrier()
         if self.collecting is not None:
             self._next_round(trainer, pl_module, self.collecting, resumed=True)
+        elif len(self.history) == self.collected_rounds < self.rounds:
+            # A finished run given more --dagger.rounds: every collected round is trained
+            # and validated, so the next one is collected before training goes on.
+            self._next_round(trainer, pl_module, self.collected_rounds)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         # The epoch's draws depend on (seed, epoch) only, not on what ran before in this process.
@@ -415,12 +419,21 @@ class DAggerCallback(L.Callback):
             crash_point("resume-point")
         beta = self.schedule(round_index)
         rank = trainer.global_rank
-        store = self._datamodule(trainer).store
-        seeds = training_seeds(self.seed, round_index, rank, self.episodes_per_round)
-        committed = {s["name"] for s in store.shards() if s["rank"] == rank}
-        todo = [i for i in range(len(seeds)) if store.shard_name(round_index, rank, i) not in committed]
-        if len(todo) < len(seeds):
-            rank_zero_info(f"DAgger round {round_index}: {len(seeds) - len(todo)} episodes kept from before the crash.")
+        datamodule = self._datamodule(trainer)
+        store = datamodule.store
+        if round_index == 0 and datamodule.minari_dataset is not None:  # D_0 is the dataset, not rollouts
+            seeds, todo = [], []
+            if trainer.is_global_zero:
+                from dagger_lightning.data.minari_io import import_dataset
+
+                import_dataset(datamodule.minari_dataset, store, pl_module.action_set)
+        else:
+            seeds = training_seeds(self.seed, round_index, rank, self.episodes_per_round)
+            committed = {s["name"] for s in store.shards() if s["rank"] == rank}
+            todo = [i for i in range(len(seeds)) if store.shard_name(round_index, rank, i) not in committed]
+            if len(todo) < len(seeds):
+                rank_zero_info(f"DAgger round {round_index}: {len(seeds) - len(todo)} episodes kept from before "
+                               "the crash.")  # fmt: skip
 
         def commit(position: int, result) -> None:
             if result.record is not None:  # None: a gated method labelled nothing in the episode

@@ -191,6 +191,7 @@ class _Episode:
         self.expert: list[np.ndarray] = []
         self.learner: list[bool] = []
         self.steps: list[int] = []
+        self.rewards: list[float] = []  # the reward of each labelled state's step
         self.video: list[np.ndarray] = []
 
 
@@ -307,10 +308,11 @@ def _observe(
         result.learner_steps += int(not expert_acted)
 
 
-def _finish(episode: _Episode, lap_finished: bool, rec: _Recording) -> None:
+def _finish(episode: _Episode, info: dict, slot: int, terminated: bool, final_obs: np.ndarray,
+            rec: _Recording) -> None:  # fmt: skip
     """Close an episode: complete its result, with its labelled record and video if kept."""
     result = episode.result
-    result.lap_finished = lap_finished
+    result.lap_finished = bool(info["lap_finished"][slot])
     if rec.keep_frames and episode.frames:  # a gated method may label nothing in an episode
         result.record = EpisodeRecord.labelled(
             frames=np.stack(episode.frames),
@@ -321,6 +323,9 @@ def _finish(episode: _Episode, lap_finished: bool, rec: _Recording) -> None:
             palette=result.palette,
             round=rec.round_index,
             steps=np.array(episode.steps),
+            rewards=np.array(episode.rewards, dtype=np.float32),
+            final_frame=np.array(final_obs),
+            terminated=terminated,
         )
     if episode.video:
         result.video = np.stack(episode.video)
@@ -395,8 +400,10 @@ def rollout(
                     continue
                 episode.result.episode_return += float(reward[slot])
                 episode.result.length += 1
+                if rec.keep_frames and step.labelled[slot]:
+                    episode.rewards.append(float(reward[slot]))
                 if terminated[slot] or truncated[slot]:
-                    _finish(episode, bool(info["lap_finished"][slot]), rec)
+                    _finish(episode, info, slot, bool(terminated[slot]), obs[slot], rec)
                     finished.append(slot)
                     bar.update(1)
             if finished:

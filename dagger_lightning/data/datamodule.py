@@ -118,6 +118,10 @@ class AggregatedDataModule(L.LightningDataModule):
             specifies, and leaves model selection to the validation rollouts.
         seed: seed of the training order (epoch e's shuffle depends on it and e only);
             default: the ``seed_everything`` seed.
+        minari_dataset: a local Minari dataset id (96x96x3 frames, CarRacing's action
+            box): its episodes are D_0, imported instead of round 0's expert rollouts
+            (``data/minari_io.py``). With ``--dagger.rounds 1`` that is behaviour
+            cloning from the dataset; later rounds are DAgger's as usual.
     """
 
     def __init__(
@@ -127,6 +131,7 @@ class AggregatedDataModule(L.LightningDataModule):
         num_workers: int = 0,
         val_every: int = 10,
         seed: int | None = None,
+        minari_dataset: str | None = None,
     ) -> None:
         super().__init__()
         if batch_size < 1:
@@ -142,6 +147,7 @@ class AggregatedDataModule(L.LightningDataModule):
         self.num_workers = num_workers
         self.val_every = val_every
         self.seed = seed
+        self.minari_dataset = minari_dataset or None
         self.store: AggregateStore | None = None
 
     def setup(self, stage: str | None = None) -> None:
@@ -150,6 +156,10 @@ class AggregatedDataModule(L.LightningDataModule):
         root = Path(self.data_dir) if self.data_dir else Path(self.trainer.default_root_dir) / DATA_DIRNAME
         module = getattr(self.trainer, "lightning_module", None)
         action_set = asdict(module.action_set) if hasattr(module, "action_set") else None
+        if self.minari_dataset is not None:  # refused before anything is written
+            from dagger_lightning.data.minari_io import load_checked
+
+            load_checked(self.minari_dataset)
         self.store = AggregateStore(root, action_set=action_set)
 
     def _split(

@@ -7,6 +7,8 @@ Layout of a store folder::
                                   so DDP ranks never write the same file)
       r000-k00-e0000.frames.npy   uint8 [N, 96, 96, 3] of round 0, rank 0, episode 0
       r000-k00-e0000.meta.npy     structured [N] (``META_DTYPE``), no Python objects
+      r000-k00-e0000.final.npy    uint8 [E, 96, 96, 3]: each episode's last observation,
+                                  the one after its final step (what a Minari export needs)
 
 A shard becomes part of D only when its manifest entry is committed, after both
 files are complete: each file is written to a temporary name, flushed to disk and
@@ -24,9 +26,10 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 
@@ -47,6 +50,7 @@ META_DTYPE = np.dtype(
         ("step", "<i4"),
         ("seed", "<i8"),
         ("palette", "S8"),
+        ("reward", "<f4"),  # the env's reward for the step taken at this state (NaN: not recorded)
     ]
 )
 _MANIFEST = re.compile(r"manifest-rank(\d+)\.json$")
@@ -70,6 +74,10 @@ class EpisodeRecord:
         round: the DAgger round that collected it.
         steps: (T,) the step of the episode at each frame; default 0 .. T-1. A gated
             method (HG-DAgger, EnsembleDAgger) labels only some steps.
+        rewards: (T,) the env's reward for the step taken at each frame (None: not recorded).
+        final_frame: (H, W, 3) the observation after the episode's last step (None: not kept).
+        terminated: whether the episode ended by termination (lap done or off the
+            playfield) rather than by its step limit; None where unknown.
     """
 
     frames: np.ndarray
@@ -80,11 +88,16 @@ class EpisodeRecord:
     palette: str
     round: int
     steps: np.ndarray | None = None
+    rewards: np.ndarray | None = None
+    final_frame: np.ndarray | None = None
+    terminated: bool | None = None
 
     def __post_init__(self) -> None:
         t = len(self.frames)
         if self.steps is None:
             object.__setattr__(self, "steps", np.arange(t))
+        if self.rewards is None:
+            object.__setattr__(self, "rewards", np.full(t, np.nan, dtype=np.float32))
         if self.frames.dtype != np.uint8 or self.frames.ndim != 4 or self.frames.shape[-1] != 3:
             raise ValueError(f"frames must be uint8 (T, H, W, 3), got {self.frames.dtype} {self.frames.shape}.")
         for name, shape in (
@@ -92,9 +105,12 @@ class EpisodeRecord:
             ("labels", (t, 2)),
             ("learner_acted", (t,)),
             ("steps", (t,)),
+            ("rewards", (t,)),
         ):
             if getattr(self, name).shape != shape:
                 raise ValueError(f"{name} must have shape {shape}, got {getattr(self, name).shape}.")
+        if self.final_frame is not None and self.final_frame.shape != self.frames.shape[1:]:
+            raise ValueError(f"final_frame must have shape {self.frames.shape[1:]}, got {self.final_frame.shape}.")
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -105,6 +121,16 @@ class EpisodeRecord:
         padded = np.full((len(labels), 2), -1, dtype=np.int64)
         padded[:, : labels.shape[1]] = labels
         return cls(labels=padded, **fields)
+
+
+class StoredEpisode(NamedTuple):
+    """One episode as the store holds it (``AggregateStore.episodes``)."""
+
+    shard: str
+    frames: np.ndarray  # (T, 96, 96, 3) uint8
+    meta: np.ndarray  # (T,) META_DTYPE (older stores lack "reward")
+    final_frame: np.ndarray | None  # the observation after the last step; None in older stores
+    terminated: bool | None  # None in older stores
 
 
 def _sha256(path: Path) -> str:
@@ -134,17 +160,17 @@ class _HashingWriter:
         return self.f.write(data)
 
 
-def _write_frames(f, episodes: list[EpisodeRecord]) -> None:
-    """Write the episodes' frames as one .npy array, episode by episode.
+def _write_frames(f, blocks: list[np.ndarray]) -> None:
+    """Write uint8 frame blocks (T_i, H, W, 3) as one .npy array, block by block.
 
     Streaming avoids concatenating a round's frames in memory (a second copy of
     ~27 kB per state), which used to set the process's peak.
     """
-    shape = (sum(len(e) for e in episodes), *episodes[0].frames.shape[1:])
+    shape = (sum(len(b) for b in blocks), *blocks[0].shape[1:])
     header = {"descr": np.lib.format.dtype_to_descr(np.dtype(np.uint8)), "fortran_order": False, "shape": shape}
     np.lib.format.write_array_header_1_0(f, header)
-    for e in episodes:
-        f.write(memoryview(np.ascontiguousarray(e.frames)).cast("B"))
+    for block in blocks:
+        f.write(memoryview(np.ascontiguousarray(block)).cast("B"))
 
 
 class AggregateStore:
@@ -220,9 +246,15 @@ class AggregateStore:
         """The name of the shard that starts with a round's ``episode_index``-th episode."""
         return f"r{round_index:03d}-k{rank:02d}-e{episode_index:04d}"
 
+    @staticmethod
+    def human_shard_name(round_index: int, episode_index: int) -> str:
+        """The name of a shard a human drove (``drive``) before round ``round_index``."""
+        return f"r{round_index:03d}-k00-h{episode_index:04d}"
+
     def append(
-        self, episodes: list[EpisodeRecord], round_index: int, rank: int = 0, episode_index: int = 0
-    ) -> dict[str, Any] | None:
+        self, episodes: list[EpisodeRecord], round_index: int, rank: int = 0, episode_index: int = 0,
+        human: bool = False,
+    ) -> dict[str, Any] | None:  # fmt: skip
         """Write ``episodes`` as one shard and commit it; returns the manifest entry.
 
         Args:
@@ -232,12 +264,15 @@ class AggregateStore:
             episode_index: index of the first episode within its round and rank;
                 with the round and rank it names the shard, so a second commit of
                 the same episode is refused.
+            human: a human's takeover segments (``drive``, rank 0's manifest): kept when
+                ``fit --ckpt_path`` resumes, which forgets other shards its checkpoint lacks.
         """
         if not episodes:
             return None
         manifest = self._manifest_path(rank)
         mine = self._read_manifest(manifest)["shards"] if manifest.is_file() else []  # only this rank's
-        name = self.shard_name(round_index, rank, episode_index)
+        name = self.human_shard_name(round_index, episode_index) if human else self.shard_name(
+            round_index, rank, episode_index)  # fmt: skip
         if any(s["name"] == name for s in mine):
             raise ValueError(f"Shard {name!r} is already committed in {str(self.root)!r}; an episode is stored once.")
         total = sum(len(e) for e in episodes)
@@ -253,12 +288,15 @@ class AggregateStore:
             meta["step"][span] = e.steps
             meta["seed"][span] = e.seed
             meta["palette"][span] = e.palette.encode()
+            meta["reward"][span] = e.rewards
             offset += len(e)
         files = {}
-        writers = (
-            ("frames", lambda f: _write_frames(f, episodes)),
+        writers = [
+            ("frames", lambda f: _write_frames(f, [e.frames for e in episodes])),
             ("meta", lambda f: np.save(f, meta, allow_pickle=False)),
-        )
+        ]
+        if all(e.final_frame is not None for e in episodes):
+            writers.append(("final", lambda f: _write_frames(f, [e.final_frame[None] for e in episodes])))
         for kind, write in writers:
             path = self.root / f"{name}.{kind}.npy"
             hashing = _HashingWriter()
@@ -273,6 +311,10 @@ class AggregateStore:
             "seeds": [int(e.seed) for e in episodes],
             "files": files,
         }
+        if all(e.terminated is not None for e in episodes):
+            entry["terminated"] = [bool(e.terminated) for e in episodes]
+        if human:
+            entry["source"] = "human"
         self._write_manifest(rank, [*mine, entry])
         return entry
 
@@ -335,6 +377,26 @@ class AggregateStore:
             )
             arrays.append((frames, meta))
         return arrays
+
+    def episodes(self) -> Iterator[StoredEpisode]:
+        """Every stored episode in append order, its arrays memory-mapped read-only (verified first)."""
+        shards = self.shards()
+        self.verify(shards)
+        for shard in shards:
+            files = shard["files"]
+            frames, meta = (np.load(self.root / files[k]["file"], mmap_mode="r", allow_pickle=False)
+                            for k in ("frames", "meta"))  # fmt: skip
+            final = np.load(self.root / files["final"]["file"], mmap_mode="r") if "final" in files else None
+            terminated = shard.get("terminated")
+            start = 0
+            for i in range(shard["episodes"]):  # an episode's rows are contiguous, one seed each
+                change = np.flatnonzero(meta["episode"][start:] != meta["episode"][start])
+                end = start + int(change[0]) if len(change) else len(meta)
+                yield StoredEpisode(
+                    shard["name"], frames[start:end], meta[start:end],
+                    None if final is None else final[i], None if terminated is None else bool(terminated[i]),
+                )  # fmt: skip
+                start = end
 
     def round_counts(self, round_index: int) -> tuple[int, int]:
         """(labelled states, states the expert drove) that round ``round_index`` added, over every rank.

@@ -107,7 +107,8 @@ class PaletteCarRacing(FastRenderMixin, CarRacing):
         return super()._render(mode)
 
 
-gym.register(id=ENV_ID, entry_point=PaletteCarRacing, max_episode_steps=MAX_EPISODE_STEPS)
+# A string entry point, so that the spec serialises (a Minari export records it).
+gym.register(id=ENV_ID, entry_point=f"{__name__}:PaletteCarRacing", max_episode_steps=MAX_EPISODE_STEPS)
 
 
 def make_env(

@@ -211,6 +211,7 @@ def log_to_wandb(results: dict[str, dict[str, Any]], folder: str) -> str:
         run.summary[f"evaluate/{palette}/mean_return"] = r["mean_return"]
     run.log({"evaluate/results": table})
     run.finish()
+    wandb.teardown()  # waits for W&B's service to write the run out (finish alone may return first)
     return str(Path(run.dir).parent)
 
 

@@ -45,7 +45,7 @@ format: install
 	$(VENV)/bin/ruff format .
 	$(VENV)/bin/ruff check --fix .
 
-# One table from one run; `make bench BENCH_FLAGS="--quickstart --compile"` adds the slow figures.
+# One table from one run; `make bench BENCH_FLAGS="--quickstart --compile --race"` adds the slow figures.
 bench: install
 	$(PY) bench/all.py $(BENCH_FLAGS)
 

@@ -3,9 +3,10 @@
 Env steps/s gymnasium vs ours and the ratio, expert us per action, rollout
 steps/s per architecture at num_envs 1 and 2, training samples/s per
 architecture (fp32, channels-last, bf16 autocast; `--compile` adds
-torch.compile), and with `--quickstart` the README main job's wall time (~15 min).
+torch.compile), with `--quickstart` the README main job's wall time (~15 min), and with
+`--race` the same-budget race against the imitation library (bench/race.py, ~2 min).
 
-    python bench/all.py [--quickstart] [--compile]
+    python bench/all.py [--quickstart] [--compile] [--race]
 """
 
 from __future__ import annotations
@@ -21,6 +22,7 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 import envs  # noqa: E402  (bench/ is the script's folder)
 import models  # noqa: E402
 import quickstart  # noqa: E402
+import race  # noqa: E402
 import rollouts  # noqa: E402
 
 
@@ -28,6 +30,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--quickstart", action="store_true", help="also time the quickstart fit (~15 min)")
     parser.add_argument("--compile", action="store_true", help="also time torch.compile training")
+    parser.add_argument("--race", action="store_true", help="also run the same-budget race (~2 min)")
     parser.add_argument("--repeats", type=int, default=20, help="training steps timed per figure")
     args = parser.parse_args()
     rows = envs.measure()
@@ -42,6 +45,8 @@ def main() -> None:
         rows.append((f"train samples/s {name}, {' / '.join(variants)}", " / ".join(cells)))
     if args.quickstart:
         rows += quickstart.measure()
+    if args.race:
+        rows += race.measure()
     print(f"\n{platform.processor() or platform.machine()}, {os.cpu_count()} cores, torch {torch.__version__}\n")
     width = max(len(k) for k, _ in rows)
     print(f"| {'measurement':<{width}} | value |")

@@ -74,3 +74,21 @@ def test_records_keep_each_steps_reward_and_the_observation_after_the_last_step(
     np.testing.assert_array_equal(record.rewards, np.array([r[1][0] for r in replay], dtype=np.float32))
     np.testing.assert_array_equal(record.final_frame, replay[-1][0][0])
     assert not np.array_equal(record.final_frame, record.frames[-1])
+
+
+def test_a_worker_that_dies_mid_rollout_is_one_error_not_a_hang():
+    import signal
+    import threading
+
+    from dagger_lightning.dagger.rollout import EnvWorkerDied
+
+    envs = make_vector_env(2, "normal", 300)
+    victim = envs.processes[1]
+    killer = threading.Timer(2.0, os.kill, (victim.pid, signal.SIGKILL))
+    killer.start()
+    try:
+        with pytest.raises(EnvWorkerDied, match=rf"^An env worker process died mid-rollout: pid {victim.pid} \(exit"):
+            rollout(envs, [1, 2, 3, 4], policy=None, beta=1.0)
+    finally:
+        killer.cancel()
+        envs.close(terminate=True)

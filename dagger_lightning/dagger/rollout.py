@@ -18,6 +18,7 @@ float32 ``[B, 3]``) and an ``action_set``; nothing here knows the models.
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass, field
@@ -237,7 +238,8 @@ class _Slots:
             if self.queue:
                 index, seeds[slot] = self.queue.pop(0)
                 self.episodes[slot] = _Episode(index, seeds[slot], self.mix_base)
-        obs, info = self.envs.reset(seed=seeds, options={**self.options, "reset_mask": mask})
+        with _workers_alive(self.envs):
+            obs, info = self.envs.reset(seed=seeds, options={**self.options, "reset_mask": mask})
         for slot in slots:
             episode = self.episodes[slot]
             if episode is not None:
@@ -264,6 +266,29 @@ class _Privileged:
             np.where(mask[:, None], new.expert_actions, self.expert_actions),
             np.where(mask[:, None], new.track_error, self.track_error),
         )
+
+
+class EnvWorkerDied(RuntimeError):
+    """An env worker process ended in the middle of a rollout."""
+
+
+@contextmanager
+def _workers_alive(envs: gym.vector.VectorEnv):
+    """Turn a worker's death (its pipe breaks mid-call) into one sentence naming it."""
+    try:
+        yield
+    except (EOFError, ConnectionError) as error:
+        processes = getattr(envs, "processes", [])
+        for _ in range(20):  # the broken pipe can come before the dead worker is reaped
+            dead = [(p.pid, p.exitcode) for p in processes if not p.is_alive()]
+            if dead or not processes:
+                break
+            time.sleep(0.05)
+        who = ", ".join(f"pid {pid} (exit code {code})" for pid, code in dead) or "a worker"
+        raise EnvWorkerDied(
+            f"An env worker process died mid-rollout: {who}; episodes already committed are kept, and "
+            "`fit ... --ckpt_path last` drives the rest again."
+        ) from error
 
 
 def _executed_actions(
@@ -392,7 +417,8 @@ def rollout(
                 if episode is not None:
                     _observe(episode, obs[slot], seen.expert_actions[slot], step.expert_acts[slot],
                              step.labelled[slot], None if agrees is None else agrees[slot], rec)  # fmt: skip
-            obs, reward, terminated, truncated, info = envs.step(actions)
+            with _workers_alive(envs):
+                obs, reward, terminated, truncated, info = envs.step(actions)
             seen = _Privileged.of(info)
             finished = []
             for slot, episode in enumerate(slots.episodes):

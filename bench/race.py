@@ -1,0 +1,97 @@
+"""The same-budget race: 4 DAgger rounds of ~2,000 steps with the FF learner, then a test on 5 seeds.
+
+The budget the imitation library's DAgger was given when it was measured against
+this project (imitation 1.0.1 on this machine: 543 s, 8.6 GB, 499 return; the
+targets here are <= 60 s, <= 0.5 GB and >= 900). Wall time covers `fit` and
+`evaluate` as a user runs them (process start included); memory is the peak of
+the summed proportional set size (PSS, so pages the env workers share with each
+other count once) of every process of the run, sampled every 0.1 s.
+
+    python bench/race.py
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from pathlib import Path
+
+RACE = ["--dagger.rounds", "4", "--dagger.episodes_per_round", "2", "--dagger.max_episode_steps", "1000",
+        "--dagger.validation_episodes", "1", "--trainer.logger", "false",
+        "--trainer.enable_progress_bar", "false"]  # fmt: skip
+TEST_EPISODES, TEST_SEED = 5, 1000
+
+
+def _tree_pss(root: int) -> int:
+    """Summed PSS in bytes of ``root`` and its descendants."""
+    children: dict[int, list[int]] = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                ppid = int(Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[1])
+            except (OSError, IndexError, ValueError):
+                continue
+            children.setdefault(ppid, []).append(int(entry))
+    total, todo = 0, [root]
+    while todo:
+        pid = todo.pop()
+        todo += children.get(pid, [])
+        try:
+            for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
+                if line.startswith("Pss:"):
+                    total += int(line.split()[1]) * 1024
+        except OSError:
+            pass
+    return total
+
+
+def _run_measured(command: list[str]) -> tuple[float, int]:
+    """(wall seconds, peak summed PSS bytes) of one command."""
+    peak = [0]
+    start = time.perf_counter()
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+
+    def sample() -> None:
+        while process.poll() is None:
+            peak[0] = max(peak[0], _tree_pss(process.pid))
+            time.sleep(0.1)
+
+    sampler = threading.Thread(target=sample, daemon=True)
+    sampler.start()
+    _, stderr = process.communicate()
+    sampler.join()
+    if process.returncode != 0:
+        raise RuntimeError(f"{' '.join(command[:4])} failed: {stderr[-2000:]}")
+    return time.perf_counter() - start, peak[0]
+
+
+def measure() -> list[tuple[str, str]]:
+    """Rows of (measurement, value) from one race in a temporary folder."""
+    with tempfile.TemporaryDirectory() as root:
+        fit = [sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/quickstart.yaml", *RACE,
+               "--trainer.default_root_dir", root]  # fmt: skip
+        fit_s, fit_peak = _run_measured(fit)
+        out = Path(root) / "test.json"
+        evaluate = [sys.executable, "-m", "dagger_lightning", "evaluate", "--ckpt_path",
+                    str(Path(root) / "checkpoints" / "last.ckpt"), "--episodes", str(TEST_EPISODES), "--seed",
+                    str(TEST_SEED), "--no_progress", "--output", str(out)]  # fmt: skip
+        eval_s, eval_peak = _run_measured(evaluate)
+        result = json.loads(out.read_text())
+        steps = sum(s["rows"] for s in json.loads((Path(root) / "data" / "manifest-rank00.json").read_text())["shards"])
+    return [
+        ("race (4 rounds x ~2,000 steps, FF) fit + test wall time", f"{fit_s + eval_s:.0f} s (fit {fit_s:.0f} s)"),
+        ("race peak memory (summed PSS, every process)", f"{max(fit_peak, eval_peak) / 1e9:.2f} GB"),
+        ("race test return (last.ckpt, 5 test seeds)",
+         f"{result['mean_return']:.1f} +- {result['std_return']:.1f} (min {result['min_return']:.1f}), "
+         f"{steps} labels"),
+    ]  # fmt: skip
+
+
+if __name__ == "__main__":
+    for key, value in measure():
+        print(f"{key:<58}  {value}")

@@ -97,3 +97,24 @@ def test_wandb_flag_logs_the_results_as_a_table(tmp_path):
     blob = files[0].read_bytes()
     assert b"evaluate/results" in blob and b"table" in blob
     assert b"evaluate/color3/mean_return" in blob
+
+
+def test_palette_all_drives_every_palette_in_one_set_of_workers_with_the_same_episodes(monkeypatch):
+    import dagger_lightning.evaluation.evaluate as module
+
+    made = []
+    original = module.make_vector_env
+    monkeypatch.setattr(module, "make_vector_env", lambda *a, **k: made.append(a) or original(*a, **k))
+    assert main(["--episodes", "2", "--max_episode_steps", "30", "--palette", "all", "--no_progress"]) == 0
+    assert len(made) == 1  # started once, not once per palette
+    cache = {}
+    try:
+        shared = [evaluate(palette=p, episodes=2, max_episode_steps=30, progress=False, env_cache=cache)
+                  for p in ("green", "color3")]  # fmt: skip
+    finally:
+        for envs in cache.values():
+            envs.close()
+    fresh = evaluate(palette="color3", episodes=2, max_episode_steps=30, progress=False)
+    assert shared[1]["episodes"] == fresh["episodes"]  # returns, palette and its colours (colour_gap) alike
+    assert [e["palette"] for e in shared[0]["episodes"]] == ["green"] * 2
+    assert [e["colour_gap"] for e in shared[0]["episodes"]] != [e["colour_gap"] for e in fresh["episodes"]]

@@ -60,10 +60,14 @@ def evaluate(
     video_dir: str | None = None,
     attention_dir: str | None = None,
     progress: bool = True,
+    env_cache: dict | None = None,
 ) -> dict[str, Any]:
     """Evaluate one policy on one palette; returns the contract's JSON object.
 
-    ``num_envs`` None runs one env worker per available core.
+    ``num_envs`` None runs one env worker per available core. With ``env_cache`` (a
+    dict the caller closes), the env workers are kept there and reused by the next
+    call (``--palette all``: every palette in the same workers, started once; an
+    episode's palette is a reset argument, so the episodes are the same).
     """
     check_palette(palette)
     if episodes < 1:
@@ -88,9 +92,12 @@ def evaluate(
         raise ValueError(f"Unknown policy {policy!r}; valid policies: {', '.join(POLICIES)} (or --ckpt_path PATH).")
     wants_pixels = learner is not None or video_dir is not None
     seeds = [seed + i for i in range(episodes)]
-    envs = make_vector_env(
-        default_num_envs(num_envs), palette, max_episode_steps, render_observations=wants_pixels, expert=expert
-    )
+    key = (default_num_envs(num_envs), max_episode_steps, wants_pixels, expert)
+    envs = None if env_cache is None else env_cache.get(key)
+    if envs is None:
+        envs = make_vector_env(key[0], palette, max_episode_steps, render_observations=wants_pixels, expert=expert)
+        if env_cache is not None:
+            env_cache[key] = envs
     start = time.perf_counter()
     try:
         results = rollout(
@@ -105,7 +112,8 @@ def evaluate(
             expert_transform=transform,
         )
     finally:
-        envs.close()
+        if env_cache is None:
+            envs.close()
     elapsed = time.perf_counter() - start
     stats = summarise(results)
     if video_dir:
@@ -296,6 +304,7 @@ def _check_output(path: str) -> Path:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    env_cache: dict = {}  # every palette's episodes in the same env workers
     try:
         output = _check_output(args.output) if args.output else None
         palettes = list(PALETTE_NAMES) if args.palette == "all" else [check_palette(args.palette)]
@@ -321,11 +330,15 @@ def main(argv: list[str] | None = None) -> int:
                 video_dir=args.video,
                 attention_dir=args.attention,
                 progress=not args.no_progress,
+                env_cache=env_cache,
             )
             print(summary_line(results[palette]), flush=True)
     except (ValueError, FileNotFoundError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    finally:
+        for envs in env_cache.values():
+            envs.close()
     if len(palettes) > 1:
         print(markdown_table(results))
     if args.wandb:

@@ -268,6 +268,19 @@ class _Privileged:
         )
 
 
+@contextmanager
+def _eval_mode(policy: Policy | None):
+    """The learner in eval mode for the whole rollout (its ``act`` then switches nothing)."""
+    training = bool(getattr(policy, "training", False))
+    if training:
+        policy.eval()
+    try:
+        yield
+    finally:
+        if training:
+            policy.train()
+
+
 class EnvWorkerDied(RuntimeError):
     """An env worker process ended in the middle of a rollout."""
 
@@ -407,7 +420,7 @@ def rollout(
     mix_base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
     slots = _Slots(envs, seeds, mix_base, palette)
     rec = _Recording(keep_frames, video_episodes, action_set, round_index, on_episode)
-    with _inference_threads(envs, policy if rule.needs_learner else None), \
+    with _inference_threads(envs, policy if rule.needs_learner else None), _eval_mode(policy), \
             tqdm(total=len(seeds), desc=progress, unit="ep", leave=False, disable=progress is None) as bar:  # fmt: skip
         obs, _, seen = slots.start(range(envs.num_envs), first=True)
         while slots.busy:

@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dagger_lightning.models.base import PolicyModule
+from dagger_lightning.models.base import PolicyModule, evaluating
 from dagger_lightning.models.components import (
     AttentionGate,
     ConvBlock,
@@ -80,11 +80,9 @@ class AttentionPolicy(PolicyModule):
     @torch.no_grad()
     def attention_maps(self, frames: torch.Tensor) -> torch.Tensor:
         """Attention coefficients ``[B, gates, H, W]`` in [0, 1] on the frames' own grid."""
-        was_training = self.training
-        self.eval()
         size = frames.shape[1:3] if frames.dtype == torch.uint8 else frames.shape[-2:]
-        _, _, alphas = self._forward_maps(self.preprocess(frames))
-        self.train(was_training)
+        with evaluating(self):
+            _, _, alphas = self._forward_maps(self.preprocess(frames))
         return torch.cat(
             [F.interpolate(alpha, size=tuple(size), mode="bilinear", align_corners=False) for alpha in alphas],
             dim=1,

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
 from typing import Any
@@ -42,6 +43,24 @@ STAGES = ("train", "val")
 # clamps 0.02 / 0.1 measured, 0.1 kept normal colours drivable).
 NORMALIZATIONS = ("fixed", "frame")
 _FRAME_MIN_STD = 0.1
+
+
+@contextmanager
+def evaluating(module: torch.nn.Module):
+    """Eval mode inside the block, the module's mode restored after.
+
+    Already in eval mode it walks nothing: switching a policy's mode walks every
+    submodule twice (and hashes its metrics), which cost about 1 ms per rollout
+    step when every ``act`` switched (the rollouts hold the policy in eval mode).
+    """
+    if not module.training:
+        yield
+        return
+    module.eval()
+    try:
+        yield
+    finally:
+        module.train()
 
 
 class PolicyModule(L.LightningModule):
@@ -237,11 +256,9 @@ class PolicyModule(L.LightningModule):
 
         In steering-only mode gas and brake are 0: the rollout's cruise control sets them.
         """
-        was_training = self.training
-        self.eval()
-        frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-        labels = torch.stack([logits.argmax(dim=1) for logits in self(frames)], dim=1)
-        self.train(was_training)
+        with evaluating(self):
+            frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
+            labels = torch.stack([logits.argmax(dim=1) for logits in self(frames)], dim=1)
         return self.action_set.decode(labels.cpu().numpy())
 
     @torch.no_grad()
@@ -251,10 +268,8 @@ class PolicyModule(L.LightningModule):
         in steering units; 0 = the heads agree. Continuous, so a quantile of it is exact."""
         if self.ensemble_size < 2:
             raise ValueError("act_with_doubt needs an ensemble; build the policy with ensemble >= 2.")
-        was_training = self.training
-        self.eval()
-        members = self.member_logits(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))
-        self.train(was_training)
+        with evaluating(self):
+            members = self.member_logits(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))
         steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32, device=self.device)
         expected = torch.stack([m[0].softmax(dim=1) @ steering for m in members])  # [heads, B]
         doubt = expected.std(dim=0, unbiased=False).cpu().numpy()

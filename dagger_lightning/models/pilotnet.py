@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dagger_lightning.models.base import FRAME_SIZE, PolicyModule
+from dagger_lightning.models.base import FRAME_SIZE, PolicyModule, evaluating
 
 
 class PilotNetPolicy(PolicyModule):
@@ -78,10 +78,8 @@ class PilotNetPolicy(PolicyModule):
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
-        was_training = self.training
-        self.eval()
-        out = self(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))[0].cpu().numpy()
-        self.train(was_training)
+        with evaluating(self):
+            out = self(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))[0].cpu().numpy()
         actions = np.zeros((len(out), 3), dtype=np.float32)
         actions[:, : out.shape[1]] = out
         return actions

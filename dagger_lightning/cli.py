@@ -172,7 +172,8 @@ def _resolve_model_name(argv: list[str]) -> list[str]:
 def main(argv: list[str] | None = None) -> None:
     from_command_line = argv is None
     argv = sys.argv[1:] if argv is None else argv
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    if not argv or argv[0] != "drive":  # drive opens a real window; everything else renders off-screen
+        os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
     if hasattr(signal, "SIGXFSZ"):  # past a file-size limit a write fails (one sentence) instead of killing us
         signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     if argv and argv[0] in EXTRA_COMMANDS:

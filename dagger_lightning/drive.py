@@ -6,8 +6,8 @@ as in gymnasium's own CarRacing keyboard play). HG-DAgger's gate with a person
 instead of the simulated one (``dagger/methods.py``): every state of a takeover is
 recorded with the human's action as its label, and when an episode ends its
 takeover states are committed to the run folder's aggregate as a human shard.
-``fit --ckpt_path last`` in that folder keeps those shards and trains on them from
-the next round on (add rounds with ``--dagger.rounds`` if the run had finished).
+``fit --ckpt_path last`` in that folder keeps those shards and trains on them as
+soon as it resumes (add rounds with ``--dagger.rounds`` if the run had finished).
 
 The tracks are the run's own: the training seeds of the round the run would
 collect next, in the block reserved for a human (``seeds.human_seeds``). Escape
@@ -74,14 +74,9 @@ def drive(
     screenshot: str | Path | None = None,
 ) -> dict:
     """Drive ``episodes`` tracks with the learner and the keyboard; a summary of what was recorded."""
-    import pygame
-
-    from dagger_lightning.dagger.rollout import env_factory
-    from dagger_lightning.data.store import AggregateStore, EpisodeRecord
     from dagger_lightning.envs.palettes import check_palette
     from dagger_lightning.models import load_policy
-    from dagger_lightning.runfolder import DATA_DIRNAME, RunLock
-    from dagger_lightning.seeds import human_seeds
+    from dagger_lightning.runfolder import HISTORY_FILE, RunLock
 
     ckpt_path = Path(ckpt_path)
     if not ckpt_path.is_file():
@@ -92,7 +87,26 @@ def drive(
     script = _read_script(keys)
     policy = load_policy(ckpt_path)
     run = Path(run_dir) if run_dir else ckpt_path.resolve().parent.parent
+    if not (run / HISTORY_FILE).is_file():
+        raise FileNotFoundError(
+            f"{str(run)!r} is not a run folder (it has no {HISTORY_FILE}); pass --run RUN, the folder `fit` wrote."
+        )
     lock = RunLock(run, advice="then drive").acquire()
+    try:
+        return _drive(policy, ckpt_path, run, episodes, palette, max_episode_steps, fps, script, screenshot)
+    finally:
+        lock.release()
+
+
+def _drive(policy, ckpt_path: Path, run: Path, episodes: int, palette: str, max_episode_steps: int, fps: int,
+           script: dict, screenshot) -> dict:  # fmt: skip
+    import pygame
+
+    from dagger_lightning.dagger.rollout import env_factory
+    from dagger_lightning.data.store import AggregateStore, EpisodeRecord
+    from dagger_lightning.runfolder import DATA_DIRNAME
+    from dagger_lightning.seeds import human_seeds
+
     dagger = _dagger_state(ckpt_path)
     round_index = int(dagger.get("collected_rounds", 0))
     store = AggregateStore(run / DATA_DIRNAME, action_set=asdict(policy.action_set))
@@ -160,7 +174,7 @@ def drive(
                     frames=np.stack(rows["frames"]), expert_actions=actions, labels=policy.action_set.encode(actions),
                     learner_acted=np.zeros(len(actions), bool), seed=seed, palette=palette, round=round_index,
                     steps=np.array(rows["steps"]), rewards=np.array(rows["rewards"], np.float32),
-                    final_frame=np.array(obs), terminated=bool(terminated),
+                    final_frame=np.array(obs), terminated=bool(terminated), length=step,
                 )  # fmt: skip
                 store.append([record], round_index, episode_index=first + k, human=True)
             summary["episodes"].append({"seed": seed, "return": total, "steps": step,
@@ -170,7 +184,6 @@ def drive(
     finally:
         env.close()
         pygame.quit()
-        lock.release()
     return summary
 
 

@@ -581,21 +581,27 @@ def write_report(folders: list[Path], output: Path) -> Path:
 
 
 def markdown_tables(text: str) -> dict[str, tuple[list[str], list[list[str]]]]:
-    """The tables of a report: {the heading above each: (columns, rows)}, cells as written."""
+    """The tables of a report: {the heading above each: (columns, rows)}, cells as written.
+
+    A second table under one heading is named with " (2)", and so on."""
     tables: dict[str, tuple[list[str], list[list[str]]]] = {}
     heading, lines = "report", text.splitlines()
     for i, line in enumerate(lines):
-        if line.startswith("## "):
-            heading = line[3:].split(":")[0].strip()
+        if line.startswith("## ") or line.startswith("### "):
+            heading = line.lstrip("#").split(":")[0].strip()
         is_header = line.startswith("|") and i + 1 < len(lines) and lines[i + 1].startswith("|---")
-        if is_header and heading not in tables:
+        if is_header:
+            name, k = heading, 1
+            while name in tables:
+                k += 1
+                name = f"{heading} ({k})"
             cells = [[c.strip() for c in row.strip().strip("|").split("|")] for row in lines[i:]]
             rows = []
             for row, raw in zip(cells[2:], lines[i + 2 :]):
                 if not raw.startswith("|"):
                     break
                 rows.append(row)
-            tables[heading] = (cells[0], rows)
+            tables[name] = (cells[0], rows)
     return tables
 
 

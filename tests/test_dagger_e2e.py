@@ -407,6 +407,12 @@ def test_behaviour_cloning_from_a_minari_dataset(run, minari_home, tmp_path):
     history = json.loads((root / "history.json").read_text())
     assert history["labels"][0]["labels"] == 480 and len(history["rounds"]) == 1
     assert (root / "checkpoints" / "best.ckpt").is_file()
+    # Once D_0 is imported the run no longer needs the dataset (a resume, another machine); a fresh run does.
+    from dagger_lightning.data import AggregatedDataModule
+
+    AggregatedDataModule(data_dir=str(root / "data"), minari_dataset="dagger_lightning/gone-v0").setup("fit")
+    with pytest.raises(FileNotFoundError, match="'dagger_lightning/gone-v0' is not a local Minari dataset"):
+        AggregatedDataModule(data_dir=str(tmp_path / "fresh"), minari_dataset="dagger_lightning/gone-v0").setup("fit")
 
 
 def test_a_dataset_of_another_shape_or_none_is_refused_in_one_sentence(minari_home, tmp_path):
@@ -461,13 +467,19 @@ def test_drive_records_the_takeovers_and_fit_continues_with_them(run, tmp_path):
     np.testing.assert_array_equal(episode.meta["expert_action"], expected)  # the human's actions are the labels
     steer = episode.meta["label"][:, 0]
     assert steer[0] == 0 and steer[30] == 5 and episode.final_frame is not None
-    # Continued with one more round: round 2 is collected, and the takeovers are kept and trained on.
-    fit(root, "--ckpt_path", "last", "--dagger.rounds", "3")
+    # Continued with one more round: round 2 is collected, and the takeovers are kept and trained on. Killed
+    # after round 2's first episode, the resumed run keeps it, and still starts from the finished run's state.
+    extend = ["--ckpt_path", "last", "--dagger.rounds", "3"]
+    assert _killed_fit(root, "episode-committed:1", *extend)[-2:] == ["r002-k00-e0000", "r002-k00-h0000"]
+    fit(root, *extend)
     history = json.loads((root / "history.json").read_text())
     assert [r["round"] for r in history["rounds"]] == [0, 1, 2]
     assert history["labels"][2]["labels"] == 240 + 50  # two 120-step episodes and the takeovers
     assert history["rounds"][2]["dataset_size"] == 480 + 240 + 50
     assert human["name"] in {s["name"] for s in AggregateStore(root / "data").shards()}
+    assert [s["name"] for s in AggregateStore(root / "data").shards() if s["round"] == 2] == [
+        "r002-k00-e0000", "r002-k00-e0001", "r002-k00-h0000"]  # fmt: skip
+    assert history["epochs"][-1]["epoch"] == 2 and len(history["epochs"]) == 3  # not trained again from epoch 0
 
 
 def test_drive_refuses_a_missing_checkpoint_or_a_bad_key_script_in_one_sentence(run, tmp_path, capsys):
@@ -483,3 +495,10 @@ def test_drive_refuses_a_missing_checkpoint_or_a_bad_key_script_in_one_sentence(
     err = capsys.readouterr().err.strip()
     assert err.startswith(f"error: --keys {str(keys)!r} is not a list of [step, 'press'|'release', one of left"), err
     assert not list((run / "data").glob("*-h*"))  # nothing recorded
+    loose = tmp_path / "loose" / "checkpoints"  # a checkpoint copied out of its run folder
+    loose.mkdir(parents=True)
+    shutil.copy(run / "checkpoints" / "last.ckpt", loose)
+    assert drive_main(["--ckpt_path", str(loose / "last.ckpt")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith(f"error: {str(tmp_path / 'loose')!r} is not a run folder (it has no history.json)"), err
+    assert not (tmp_path / "loose" / "data").exists() and not (tmp_path / "loose" / ".lock").exists()

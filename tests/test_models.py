@@ -53,7 +53,11 @@ def test_one_step_changes_every_parameter(name):
     assert unchanged == []
 
 
-@pytest.mark.parametrize("name", NAMES)
+# PilotNet needs ~325 of the 400 steps (about 35 s here, the suite's slowest model test): `make test-slow`.
+FIT_NAMES = [pytest.param(n, marks=pytest.mark.slow) if n == "pilotnet" else n for n in NAMES]
+
+
+@pytest.mark.parametrize("name", FIT_NAMES)
 def test_fits_256_fixed_frames(name):
     torch.manual_seed(0)
     policy = ARCHITECTURES[name](lr=2e-3)

@@ -347,18 +347,24 @@ class DAggerCallback(L.Callback):
             return
         # Resuming: D is what the checkpoint committed, plus the episodes the round
         # being collected had finished before the crash.
+        # A checkpoint written after a round's validation and before the next round's
+        # collection (a finished run given more --dagger.rounds, or best.ckpt) goes on by
+        # collecting that round. The checkpoint itself is its resume point: Lightning
+        # restores the loops and optimisers only after this hook, so none is written here.
+        extending = self.collecting is None and len(self.history) == self.collected_rounds < self.rounds
         if trainer.is_global_zero:
             keep = set(self.shards) | {s["name"] for s in store.shards() if s.get("source") == "human"}  # `drive`
-            if self.collecting is not None:
-                keep |= {s["name"] for s in store.shards() if s["round"] == self.collecting}
+            unfinished = (
+                self.collecting if self.collecting is not None else self.collected_rounds if extending else None
+            )
+            if unfinished is not None:
+                keep |= {s["name"] for s in store.shards() if s["round"] == unfinished}
             store.keep_only(sorted(keep))
         trainer.strategy.barrier()
         if self.collecting is not None:
             self._next_round(trainer, pl_module, self.collecting, resumed=True)
-        elif len(self.history) == self.collected_rounds < self.rounds:
-            # A finished run given more --dagger.rounds: every collected round is trained
-            # and validated, so the next one is collected before training goes on.
-            self._next_round(trainer, pl_module, self.collected_rounds)
+        elif extending:
+            self._next_round(trainer, pl_module, self.collected_rounds, resumed=True)
 
     def on_train_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         # The epoch's draws depend on (seed, epoch) only, not on what ran before in this process.

@@ -298,6 +298,10 @@ def _workers_alive(envs: gym.vector.VectorEnv):
                 break
             time.sleep(0.05)
         who = ", ".join(f"pid {pid} (exit code {code})" for pid, code in dead) or "a worker"
+        try:  # the others are waited on no more: a plain close() would block on them, or on the dead pipe
+            envs.close(terminate=True)
+        except Exception:  # noqa: BLE001 (closing what is left must not hide the sentence below)
+            pass
         raise EnvWorkerDied(
             f"An env worker process died mid-rollout: {who}; episodes already committed are kept, and "
             "`fit ... --ckpt_path last` drives the rest again."
@@ -364,6 +368,7 @@ def _finish(episode: _Episode, info: dict, slot: int, terminated: bool, final_ob
             rewards=np.array(episode.rewards, dtype=np.float32),
             final_frame=np.array(final_obs),
             terminated=terminated,
+            length=result.length,
         )
     if episode.video:
         result.video = np.stack(episode.video)

@@ -156,10 +156,10 @@ class AggregatedDataModule(L.LightningDataModule):
         root = Path(self.data_dir) if self.data_dir else Path(self.trainer.default_root_dir) / DATA_DIRNAME
         module = getattr(self.trainer, "lightning_module", None)
         action_set = asdict(module.action_set) if hasattr(module, "action_set") else None
-        if self.minari_dataset is not None:  # refused before anything is written
+        if self.minari_dataset is not None and not any(root.glob("manifest-rank*.json")):
             from dagger_lightning.data.minari_io import load_checked
 
-            load_checked(self.minari_dataset)
+            load_checked(self.minari_dataset)  # a fresh run: refused before anything is written
         self.store = AggregateStore(root, action_set=action_set)
 
     def _split(

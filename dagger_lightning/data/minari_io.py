@@ -7,11 +7,12 @@ truncations. One stored episode becomes one Minari episode:
 - ``actions``: the expert's continuous ``[steer, gas, brake]`` at each frame (the
   labels, not always what was executed: ``infos["learner_acted"]`` says where the
   learner drove instead);
-- ``rewards``: the env's reward for each step;
+- ``rewards``: the env's reward for each stored step;
 - ``infos`` (T + 1 entries, one per observation): ``learner_acted``, ``step`` (the
   step of the episode; a gated method such as HG-DAgger stores only the steps the
   expert labelled, so consecutive observations are not always consecutive frames)
-  and ``round``;
+  and ``round``; the last observation's ``step`` is the episode's length, the
+  step after its last one;
 - the episode's ``seed`` and ``options`` (``{"palette": ...}``): what ``env.reset``
   of ``dagger_lightning.envs.make_env`` takes to drive the same track again.
 
@@ -72,7 +73,7 @@ def _buffer(episode: StoredEpisode, index: int):
     (terminated if episode.terminated else truncated)[-1] = True
     return EpisodeBuffer(
         id=index,
-        seed=int(meta["seed"][0]),
+        seed=int(meta["seed"][0]) if meta["seed"][0] >= 0 else None,  # < 0: imported, no track seed known
         options={"palette": meta["palette"][0].decode()},
         observations=np.concatenate([episode.frames, episode.final_frame[None]]),
         actions=np.asarray(meta["expert_action"], dtype=np.float32),
@@ -81,7 +82,8 @@ def _buffer(episode: StoredEpisode, index: int):
         truncations=truncated.tolist(),
         infos={
             "learner_acted": np.append(meta["learner_acted"].astype(bool), False),
-            "step": np.append(steps, steps[-1] + 1),
+            # The last observation follows the episode's last step, labelled or not.
+            "step": np.append(steps, episode.length if episode.length is not None else steps[-1] + 1),
             "round": np.full(t + 1, int(meta["round"][0]), dtype=np.int64),
         },
     )

@@ -78,6 +78,8 @@ class EpisodeRecord:
         final_frame: (H, W, 3) the observation after the episode's last step (None: not kept).
         terminated: whether the episode ended by termination (lap done or off the
             playfield) rather than by its step limit; None where unknown.
+        length: the steps the episode ran (more than T where only some were labelled);
+            None where unknown.
     """
 
     frames: np.ndarray
@@ -91,6 +93,7 @@ class EpisodeRecord:
     rewards: np.ndarray | None = None
     final_frame: np.ndarray | None = None
     terminated: bool | None = None
+    length: int | None = None
 
     def __post_init__(self) -> None:
         t = len(self.frames)
@@ -131,6 +134,7 @@ class StoredEpisode(NamedTuple):
     meta: np.ndarray  # (T,) META_DTYPE (older stores lack "reward")
     final_frame: np.ndarray | None  # the observation after the last step; None in older stores
     terminated: bool | None  # None in older stores
+    length: int | None  # the steps the episode ran; None in older stores
 
 
 def _sha256(path: Path) -> str:
@@ -313,6 +317,8 @@ class AggregateStore:
         }
         if all(e.terminated is not None for e in episodes):
             entry["terminated"] = [bool(e.terminated) for e in episodes]
+        if all(e.length is not None for e in episodes):
+            entry["lengths"] = [int(e.length) for e in episodes]
         if human:
             entry["source"] = "human"
         self._write_manifest(rank, [*mine, entry])
@@ -387,7 +393,7 @@ class AggregateStore:
             frames, meta = (np.load(self.root / files[k]["file"], mmap_mode="r", allow_pickle=False)
                             for k in ("frames", "meta"))  # fmt: skip
             final = np.load(self.root / files["final"]["file"], mmap_mode="r") if "final" in files else None
-            terminated = shard.get("terminated")
+            terminated, lengths = shard.get("terminated"), shard.get("lengths")
             start = 0
             for i in range(shard["episodes"]):  # an episode's rows are contiguous, one seed each
                 change = np.flatnonzero(meta["episode"][start:] != meta["episode"][start])
@@ -395,6 +401,7 @@ class AggregateStore:
                 yield StoredEpisode(
                     shard["name"], frames[start:end], meta[start:end],
                     None if final is None else final[i], None if terminated is None else bool(terminated[i]),
+                    None if lengths is None else int(lengths[i]),
                 )  # fmt: skip
                 start = end
 

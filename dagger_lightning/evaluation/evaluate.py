@@ -333,7 +333,7 @@ def main(argv: list[str] | None = None) -> int:
                 env_cache=env_cache,
             )
             print(summary_line(results[palette]), flush=True)
-    except (ValueError, FileNotFoundError) as error:
+    except (ValueError, FileNotFoundError, RuntimeError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
     finally:

@@ -228,15 +228,19 @@ def test_two_epoch_rounds_resume_mid_round_and_at_the_resume_point(run_two_epoch
 def test_reinit_each_round_rolls_out_the_trained_policy(tmp_path):
     # pi_1 mixes the expert with the learner trained on D_0: round 1's resume point (the
     # weights its rollouts use) must hold round 0's trained weights, which best.ckpt saved.
-    assert _killed_fit(tmp_path, "resume-point:2", "--dagger.reinit_each_round", "true") == [
+    root = tmp_path / "run"
+    assert _killed_fit(root, "resume-point:2", "--dagger.reinit_each_round", "true") == [
         "r000-k00-e0000", "r000-k00-e0001"]  # fmt: skip
-    resume_point = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
-    trained = torch.load(tmp_path / "checkpoints" / "best.ckpt", weights_only=True)["state_dict"]
+    resume_point = torch.load(root / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    trained = torch.load(root / "checkpoints" / "best.ckpt", weights_only=True)["state_dict"]
     assert all(torch.equal(resume_point[k], trained[k]) for k in trained)
-    # Resumed, the round is collected with those weights and training restarts from fresh ones.
-    fit(tmp_path, "--dagger.reinit_each_round", "true", "--ckpt_path", "last")
-    final = torch.load(tmp_path / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
+    # Resumed, the round is collected with those weights and training restarts from fresh ones, with a
+    # fresh optimiser (Lightning restores the old one's moments after the callback has made it).
+    fit(root, "--dagger.reinit_each_round", "true", "--ckpt_path", "last")
+    final = torch.load(root / "checkpoints" / "last.ckpt", weights_only=True)["state_dict"]
     assert not torch.equal(final["trunk.0.0.weight"], trained["trunk.0.0.weight"])
+    fit(tmp_path / "reference", "--dagger.reinit_each_round", "true")
+    _same_run(root, tmp_path / "reference")
 
 
 def test_run_seed_decides_initialisation_and_batch_order(tmp_path):

@@ -184,6 +184,7 @@ class DAggerCallback(L.Callback):
         self.timings = {"rollout_s": 0.0, "validation_s": 0.0}
         self.labels: dict[int, dict[str, int]] = {}  # per round: labels added, steps the expert drove
         self.test_returns: dict[int, list[float]] = {}  # per round, with test_episodes
+        self._fresh_optimiser_after_restore = False  # see _next_round
         self._envs = None
 
     # -- state ---------------------------------------------------------------------
@@ -412,6 +413,14 @@ class DAggerCallback(L.Callback):
         self._collect(trainer, pl_module, round_index, resumed=resumed)
         if self.reinit_each_round and round_index > 0:
             self._reinitialise(trainer, pl_module, round_index)
+            # From on_fit_start, Lightning then restores the checkpoint's optimiser state into the
+            # fresh optimiser; on_train_start makes it fresh again, as the uninterrupted run's is.
+            self._fresh_optimiser_after_restore = resumed
+
+    def on_train_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self._fresh_optimiser_after_restore:
+            trainer.strategy.setup_optimizers(trainer)
+            self._fresh_optimiser_after_restore = False
 
     # -- the two rollouts of a round ---------------------------------------------------
     def _collect(

@@ -355,9 +355,7 @@ class DAggerCallback(L.Callback):
         extending = self.collecting is None and len(self.history) == self.collected_rounds < self.rounds
         if trainer.is_global_zero:
             keep = set(self.shards) | {s["name"] for s in store.shards() if s.get("source") == "human"}  # `drive`
-            unfinished = (
-                self.collecting if self.collecting is not None else self.collected_rounds if extending else None
-            )
+            unfinished = self.collected_rounds if extending else self.collecting  # extending: collecting is None
             if unfinished is not None:
                 keep |= {s["name"] for s in store.shards() if s["round"] == unfinished}
             store.keep_only(sorted(keep))

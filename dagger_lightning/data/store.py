@@ -394,16 +394,14 @@ class AggregateStore:
                             for k in ("frames", "meta"))  # fmt: skip
             final = np.load(self.root / files["final"]["file"], mmap_mode="r") if "final" in files else None
             terminated, lengths = shard.get("terminated"), shard.get("lengths")
-            start = 0
-            for i in range(shard["episodes"]):  # an episode's rows are contiguous, one seed each
-                change = np.flatnonzero(meta["episode"][start:] != meta["episode"][start])
-                end = start + int(change[0]) if len(change) else len(meta)
+            # An episode's rows are contiguous, one seed each: the bounds are where the seed changes.
+            bounds = [0, *(np.flatnonzero(np.diff(meta["episode"])) + 1).tolist(), len(meta)]
+            for i, (start, end) in enumerate(zip(bounds, bounds[1:])):
                 yield StoredEpisode(
                     shard["name"], frames[start:end], meta[start:end],
                     None if final is None else final[i], None if terminated is None else bool(terminated[i]),
                     None if lengths is None else int(lengths[i]),
                 )  # fmt: skip
-                start = end
 
     def round_counts(self, round_index: int) -> tuple[int, int]:
         """(labelled states, states the expert drove) that round ``round_index`` added, over every rank.

@@ -152,6 +152,7 @@ def _resolve_model_name(argv: list[str]) -> list[str]:
     """Accept ``--model attention`` as ``--model AttentionPolicy``; refuse an unknown bare name in one sentence."""
     names = {cls.__name__: cls.__name__ for cls in ARCHITECTURES.values()}
     names.update({short: cls.__name__ for short, cls in ARCHITECTURES.items()})
+    names["PolicyModule"] = "PolicyModule"  # with --model.trunk: the heads on any trunk
     argv = list(argv)
     for i, arg in enumerate(argv):
         if arg == "--model" and i + 1 < len(argv):
@@ -164,7 +165,8 @@ def _resolve_model_name(argv: list[str]) -> list[str]:
             continue
         if value not in names:
             valid = ", ".join(f"{short} ({cls.__name__})" for short, cls in ARCHITECTURES.items())
-            raise ValueError(f"Unknown architecture --model {value!r}; valid architectures are: {valid}.")
+            raise ValueError(f"Unknown architecture --model {value!r}; valid architectures are: {valid}; "
+                             "or PolicyModule with --model.trunk CLASS (components/trunks.py).")
         argv[index] = names[value] if index == i + 1 else f"--model={names[value]}"
     return argv
 

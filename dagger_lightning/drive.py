@@ -75,7 +75,7 @@ def drive(
 ) -> dict:
     """Drive ``episodes`` tracks with the learner and the keyboard; a summary of what was recorded."""
     from dagger_lightning.envs.palettes import check_palette
-    from dagger_lightning.models import load_policy
+    from dagger_lightning.dagger.methods import load_learner
     from dagger_lightning.runfolder import HISTORY_FILE, RunLock
 
     ckpt_path = Path(ckpt_path)
@@ -85,7 +85,7 @@ def drive(
         raise ValueError(f"--episodes must be at least 1, got {episodes}.")
     check_palette(palette)
     script = _read_script(keys)
-    policy = load_policy(ckpt_path)
+    policy = load_learner(ckpt_path)
     run = Path(run_dir) if run_dir else ckpt_path.resolve().parent.parent
     if not (run / HISTORY_FILE).is_file():
         raise FileNotFoundError(
@@ -144,7 +144,9 @@ def _drive(policy, ckpt_path: Path, run: Path, episodes: int, palette: str, max_
                     rows["actions"].append(action)
                     rows["steps"].append(step)
                 else:
-                    action = policy.act(obs[None])[0]
+                    # A forward-training learner acts by the step (methods.SegmentedPolicy).
+                    by_step = hasattr(policy, "act_at")
+                    action = (policy.act_at(obs[None], np.array([step])) if by_step else policy.act(obs[None]))[0]
                     if not policy.action_set.predicts_pedals:  # cruise control, as in the rollouts
                         action[1:] = info["expert_action"][1:]
                 obs, reward, terminated, truncated, info = env.step(action)

@@ -47,7 +47,13 @@ from dagger_lightning.runfolder import EVALUATION_FILE, HISTORY_FILE, HISTORY_VE
 ARCHITECTURE_ORDER = {cls.__name__: short for short, cls in ARCHITECTURES.items()}
 REGULARISATION_ORDER = ("none", "weight decay", "dropout", "weight decay + dropout")
 # --dagger.method -> the name the tables print, in the order they list them (BC last).
-METHOD_NAMES = {"dagger": "DAgger", "hg-dagger": "HG-DAgger", "ensemble-dagger": "EnsembleDAgger", "smile": "SMILe"}
+METHOD_NAMES = {
+    "dagger": "DAgger",
+    "hg-dagger": "HG-DAgger",
+    "ensemble-dagger": "EnsembleDAgger",
+    "smile": "SMILe",
+    "forward-training": "Forward training",
+}
 METHOD_ORDER = (*METHOD_NAMES.values(), "BC")
 
 

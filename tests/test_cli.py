@@ -29,6 +29,7 @@ def fit(tmp_path, *flags):
             "Unknown dagger.method 'q-dagger'; valid: dagger, hg-dagger, ensemble-dagger",
         ),
         (["--dagger.method", "ensemble-dagger"], "needs a policy with several heads; set --model.ensemble 5"),
+        (["--dagger.method", "forward-training", "--dagger.rounds", "1"], "forward-training needs at least 2 rounds"),
     ],
 )
 def test_bad_fit_input(tmp_path, flags, message):
@@ -44,9 +45,18 @@ def test_help_lists_the_dagger_section():
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 0
     assert "--dagger.rounds" in done.stdout and "--dagger.beta" in done.stdout
-    for flag in ("--dagger.method", "--dagger.hg_distance", "--dagger.ensemble_rate", "--dagger.smile_alpha"):
+    for flag in ("--dagger.method", "--dagger.hg_distance", "--dagger.ensemble_rate", "--dagger.smile_alpha",
+                 "forward-training"):
         assert flag in done.stdout
     assert done.stdout.startswith("usage: python -m dagger_lightning")
+
+
+def test_policy_module_takes_a_trunk_from_the_command_line(tmp_path):
+    done = fit(tmp_path, "--model", "PolicyModule", "--model.trunk", "ConvTrunk", "--model.trunk.channels",
+               "[8, 16, 32, 64]", "--print_config")  # fmt: skip
+    assert done.returncode == 0, done.stderr[-1500:]
+    assert "class_path: dagger_lightning.models.components.trunks.ConvTrunk" in done.stdout
+    assert "- 8\n" in done.stdout
 
 
 def test_model_help_names_the_augmentations_and_normalisations():

@@ -316,6 +316,37 @@ def test_smile_survives_sigkill_and_counts_its_labels(tmp_path):
         assert len(test["returns"]) == 1 and record["test_return_mean"] == pytest.approx(test["returns"][0])
 
 
+def test_forward_training_labels_one_segment_a_round_survives_sigkill_and_evaluates_by_the_step(tmp_path):
+    from dagger_lightning.dagger.methods import SegmentedPolicy, load_learner
+    from dagger_lightning.evaluation.evaluate import evaluate
+
+    # 3 rounds of 60 steps: segments of 20. Round 0 is the demonstration; round r labels steps
+    # [20r, 20r + 20) and its episodes end there. Segment 0's network is frozen in round 1's state.
+    forward = ["--dagger.method", "forward-training", "--dagger.rounds", "3", "--dagger.max_episode_steps", "60",
+               "--dagger.test_episodes", "1"]  # fmt: skip
+    fit(tmp_path / "reference", *forward)
+    names = _killed_fit(tmp_path / "run", "episode-committed:5", *forward)
+    assert names[-1] == "r002-k00-e0000" and len(names) == 5
+    fit(tmp_path / "run", *forward, "--ckpt_path", "last")
+    _same_run(tmp_path / "run", tmp_path / "reference")
+    store = AggregateStore(tmp_path / "run" / "data")
+    for shard, (_, meta) in zip(store.shards(), store.open()):
+        r = shard["round"]
+        expected = np.arange(60) if r == 0 else np.arange(20 * r, 20 * r + 20)
+        assert np.array_equal(meta["step"], expected), (shard["name"], meta["step"])
+        assert not meta["learner_acted"].any()  # the expert drives what it labels
+    history = json.loads((tmp_path / "run" / "history.json").read_text())
+    assert [e["labels"] for e in history["labels"]] == [120, 40, 40]
+    assert history["labels"][1]["segment_length"] == 20
+    learner = load_learner(tmp_path / "run" / "checkpoints" / "last.ckpt")
+    assert isinstance(learner, SegmentedPolicy) and len(learner.segments) == 3
+    frozen = [torch.cat([p.flatten() for p in net.parameters()]) for net in learner.segments]
+    assert not torch.equal(frozen[0], frozen[1]) and not torch.equal(frozen[1], frozen[2])
+    summary = evaluate(ckpt_path=tmp_path / "run" / "checkpoints" / "last.ckpt", episodes=1, seed=1000,
+                       max_episode_steps=60, num_envs=1, progress=False)  # fmt: skip
+    assert summary["episodes"][0]["length"] == 60
+
+
 def test_full_disk_stops_with_one_sentence_and_resume_ends_as_the_uninterrupted_run(run, tmp_path):
     # Writes in round 0: the resume point (1), episode 0's frames, meta, final frame and manifest (2-5),
     # episode 1's (6-9).

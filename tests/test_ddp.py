@@ -23,6 +23,6 @@ def test_two_rank_round(tmp_path):
     shards = store.shards()
     assert sorted(s["rank"] for s in shards) == [0, 0, 1, 1]  # one shard per episode, two per rank
     assert all(s["rows"] == 60 for s in shards)
-    episodes = {int(e) for _, meta in store.open() for e in set(meta["episode"].tolist())}
+    episodes = {int(e) for _, meta in store.open() for e in set(meta["seed"].tolist())}
     assert episodes == set(training_seeds(0, 0, 0, 2)) | set(training_seeds(0, 0, 1, 2))
     assert (tmp_path / "checkpoints" / "best.ckpt").is_file()

@@ -11,7 +11,10 @@ from dagger_lightning.dagger.methods import (
     METHODS,
     DoubtGate,
     EnsembleDAgger,
+    ForwardTraining,
     HumanGate,
+    SegmentedDriving,
+    SegmentedPolicy,
     SMILe,
     StochasticMixture,
     make_method,
@@ -217,7 +220,7 @@ def test_every_round_with_beta_one_is_the_experts_demonstration():
 
 def test_unknown_method_is_refused_with_the_valid_names():
     with pytest.raises(
-        ValueError, match="Unknown dagger.method 'q-dagger'; valid: dagger, hg-dagger, ensemble-dagger, smile"
+        ValueError, match="Unknown dagger.method 'q-dagger'; valid: dagger, hg-dagger, ensemble-dagger, smile, forward-training"
     ):
         make_method("q-dagger")
 
@@ -235,3 +238,75 @@ def test_an_ensemble_trains_every_head_and_acts_on_their_mean():
     frames = batch["frames"].numpy()
     actions, doubt = policy.act_with_doubt(frames)
     assert np.array_equal(actions, policy.act(frames)) and doubt.shape == (8,) and (doubt > 0).all()
+
+
+class Counting(Constant):
+    def __init__(self, steer):
+        super().__init__(steer)
+        self.calls = 0
+        self.training = False
+
+    def act(self, obs):
+        self.calls += len(obs)
+        return super().act(obs)
+
+    def train(self, mode=True):
+        self.training = mode
+
+
+def test_forward_training_drives_the_learnt_segments_and_labels_only_the_next_one():
+    # Round 2 of forward training with 30-step segments: segment 0's network steers -0.3,
+    # segment 1's +0.3, the expert drives segment 2 and labels it, and the episode ends there.
+    nets = [Counting(-0.3), Counting(0.3), Counting(0.0)]
+    policy = SegmentedPolicy(nets, 30)
+    results, records = _records(make_vector_env(1, "normal", 200), [21], policy=policy, beta=0.0,
+                                rule=SegmentedDriving(policy, 2))  # fmt: skip
+    env = env_factory("normal", 200)()
+    obs, info = env.reset(seed=21)
+    frames, total = [], 0.0
+    for t in range(90):
+        expert = info["expert_action"].astype(np.float32)
+        action = expert if t >= 60 else np.array([-0.3 if t < 30 else 0.3, *expert[1:]], np.float32)
+        if t >= 60:
+            frames.append(obs.copy())
+        obs, reward, *_, info = env.step(action)
+        total += reward
+    env.close()
+    assert results[0].length == 90 and results[0].episode_return == pytest.approx(total, abs=1e-9)
+    assert np.array_equal(records[0].steps, np.arange(60, 90))
+    assert np.array_equal(records[0].frames, np.stack(frames)) and not records[0].learner_acted.any()
+    assert records[0].length == 90 and not records[0].terminated
+    # Each network ran at its own steps only (the last also beside the expert, for the agreement).
+    assert [n.calls for n in nets] == [30, 30, 30]
+    assert results[0].learner_steps == 60 and results[0].expert_steps == 30
+
+
+def test_forward_training_freezes_one_network_per_round_and_survives_a_state_round_trip():
+    torch.manual_seed(0)
+    policy = FeedForwardPolicy(input_size=32)
+    method = ForwardTraining(rounds=4, max_episode_steps=1000)
+    assert method.segment_length == 250
+    assert make_method("forward-training", rounds=3, max_episode_steps=100).segment_length == 34
+    with pytest.raises(ValueError, match="at least 2 rounds"):
+        ForwardTraining(rounds=1, max_episode_steps=1000)
+    frames = np.random.default_rng(0).integers(0, 255, (2, 96, 96, 3), dtype=np.uint8)
+    before = policy.act(frames)
+    rule = method.rule(1, 0.0, policy)  # segment 0's network is frozen as round 1 starts
+    assert isinstance(rule, SegmentedDriving) and rule.segment == 1
+    with torch.no_grad():
+        for p in policy.parameters():  # round 1's training
+            p.add_(torch.randn_like(p))
+    after = policy.act(frames)
+    assert not np.array_equal(before, after)
+    learner = method.learner(policy)
+    assert len(learner.segments) == 2 and learner.segments[-1] is policy
+    assert np.array_equal(learner.act_at(frames, np.array([0, 249])), before)
+    assert np.array_equal(learner.act_at(frames, np.array([250, 999])), after)
+    buffer = io.BytesIO()
+    torch.save(method.state_dict(), buffer)
+    buffer.seek(0)
+    restored = ForwardTraining(rounds=4, max_episode_steps=1000)
+    restored.load_state_dict(torch.load(buffer, weights_only=True))
+    assert np.array_equal(restored.learner(policy).act_at(frames, np.array([0, 1])), before)
+    with pytest.raises(TypeError, match="act_at"):
+        learner.act(frames)

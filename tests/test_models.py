@@ -206,3 +206,53 @@ def test_pilotnet_is_a_regression_system_and_compiles_like_the_others(monkeypatc
     with torch.no_grad():
         out = policy(_frames(2))
     assert compiled == [policy._logits] and [o.shape for o in out] == [(2, 3)]
+
+
+def test_an_injected_trunk_trains_under_the_heads_and_its_checkpoint_rebuilds_it(tmp_path):
+    import lightning as L
+    from torch import nn
+
+    from dagger_lightning.models import FeedForwardPolicy, PolicyModule
+    from dagger_lightning.models.components.trunks import ConvTrunk, RecurrentConvTrunk
+
+    torch.manual_seed(0)
+    policy = PolicyModule(trunk=RecurrentConvTrunk((8, 8, 16, 16), recurrent_steps=2), steering_buckets=9)
+    assert "trunk" not in policy.hparams and isinstance(policy.trunk, RecurrentConvTrunk)
+    batch = {"frames": _frames(4), "labels": torch.zeros(4, 2, dtype=torch.long)}
+    policy.model_step(batch, "train").backward()
+    assert all(p.grad is not None for p in policy.trunk.parameters())
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, max_epochs=0)
+    trainer.strategy.connect(policy)
+    trainer.save_checkpoint(tmp_path / "injected.ckpt")
+    reloaded = load_policy(tmp_path / "injected.ckpt")
+    assert isinstance(reloaded.trunk, RecurrentConvTrunk) and reloaded.trunk.init_args["recurrent_steps"] == 2
+    with torch.no_grad():
+        for x, y in zip(policy.eval()(_frames(2)), reloaded(_frames(2)), strict=True):
+            torch.testing.assert_close(x, y, rtol=0, atol=0)
+    # The named policies are these trunks under the same heads: FeedForwardPolicy is ConvTrunk's.
+    torch.manual_seed(0)
+    named = FeedForwardPolicy()
+    torch.manual_seed(0)
+    injected = PolicyModule(trunk=ConvTrunk())
+    assert all(torch.equal(a, b) for a, b in zip(named.state_dict().values(), injected.state_dict().values()))
+    with pytest.raises(ValueError, match="builds its own trunk"):
+        FeedForwardPolicy(trunk=ConvTrunk())
+    # A trunk that keeps no init_args is refused at load, in one sentence.
+    bare = PolicyModule(trunk=nn.Sequential(nn.Conv2d(3, 4, 4, 2), nn.ReLU()))
+    trainer.strategy.connect(bare)
+    trainer.save_checkpoint(tmp_path / "bare.ckpt")
+    with pytest.raises(ValueError, match="does not record its init_args"):
+        load_policy(tmp_path / "bare.ckpt")
+
+
+def test_checkpoints_from_before_the_trunk_module_still_load():
+    # Attention policies kept their stages at the top (stem., stage2., ..., gates.) until 2026-12-16.
+    torch.manual_seed(0)
+    policy = AttentionPolicy().eval()
+    old = {(k[len("trunk."):] if k.startswith("trunk.") else k): v for k, v in policy.state_dict().items()}
+    assert "stem.0.weight" in old and "trunk.stem.0.weight" not in old
+    reloaded = AttentionPolicy().eval()
+    reloaded.load_state_dict(old)
+    with torch.no_grad():
+        for x, y in zip(policy(_frames(2)), reloaded(_frames(2)), strict=True):
+            torch.testing.assert_close(x, y, rtol=0, atol=0)

@@ -29,7 +29,7 @@ def test_round_trip_memory_mapped(tmp_path):
     assert isinstance(arrays[0][0], np.memmap) and arrays[0][0].dtype == np.uint8
     np.testing.assert_array_equal(arrays[0][0][:5], episodes[0].frames)
     meta = arrays[0][1]
-    np.testing.assert_array_equal(meta["episode"], [1] * 5 + [2] * 7)
+    np.testing.assert_array_equal(meta["seed"], [1] * 5 + [2] * 7)
     np.testing.assert_array_equal(meta["step"][5:], np.arange(7))
     np.testing.assert_array_equal(meta["learner_acted"][:5], episodes[0].learner_acted)
     assert arrays[1][1]["round"].tolist() == [1] * 4

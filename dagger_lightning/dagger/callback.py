@@ -75,6 +75,12 @@ _REINIT_STREAM = 0x5EED
 _ATTENTION_FRAMES = 4
 
 
+def _check_at_least(low: int, **values: int) -> None:
+    for name, value in values.items():
+        if value < low:
+            raise ValueError(f"dagger.{name} must be at least {low}, got {value}.")
+
+
 class DAggerCallback(L.Callback):
     """DAgger's outer loop as a Lightning callback (the ``dagger:`` config section).
 
@@ -101,8 +107,9 @@ class DAggerCallback(L.Callback):
         log_video: log a video of one validation episode per round.
         method: who acts and which states the expert labels (``dagger/methods.py``):
             ``dagger`` (beta-mixing, every state labelled), ``hg-dagger``,
-            ``ensemble-dagger`` or ``smile``. A round with beta 1 is the expert's
-            demonstration under every method.
+            ``ensemble-dagger``, ``smile`` or ``forward-training`` (one network per
+            time segment, K = ``rounds`` segments of ceil(max_episode_steps / K)
+            steps). A round with beta 1 is the expert's demonstration under every method.
         hg_distance: hg-dagger: the simulated human takes over beyond this distance
             from the centre line, units (the road's half width is 6.7; the expert's
             racing line keeps 2.1 from the edge, so it reaches 4.5 in corners).
@@ -146,17 +153,10 @@ class DAggerCallback(L.Callback):
         test_episodes: int = 0,
     ) -> None:
         super().__init__()
-        for name, value, low in (
-            ("epochs_per_round", epochs_per_round, 1),
-            ("episodes_per_round", episodes_per_round, 1),
-            ("max_episode_steps", max_episode_steps, 1),
-            ("validation_episodes", validation_episodes, 1),
-            ("num_envs", default_num_envs(num_envs), 1),
-            ("seed", seed, 0),
-            ("test_episodes", test_episodes, 0),
-        ):
-            if value < low:
-                raise ValueError(f"dagger.{name} must be at least {low}, got {value}.")
+        _check_at_least(1, epochs_per_round=epochs_per_round, episodes_per_round=episodes_per_round,
+                        max_episode_steps=max_episode_steps, validation_episodes=validation_episodes,
+                        num_envs=default_num_envs(num_envs))  # fmt: skip
+        _check_at_least(0, seed=seed, test_episodes=test_episodes)
         self.schedule = BetaSchedule(beta, rounds, beta_value, beta_decay)
         self.rounds = rounds
         self.epochs_per_round = epochs_per_round
@@ -171,7 +171,7 @@ class DAggerCallback(L.Callback):
         self.log_video = log_video
         self.test_episodes = test_episodes
         self.method = make_method(
-            method, seed, hg_distance=hg_distance, hg_heading=hg_heading, ensemble_threshold=ensemble_threshold,
+            method, seed, rounds, max_episode_steps, hg_distance=hg_distance, hg_heading=hg_heading, ensemble_threshold=ensemble_threshold,
             ensemble_rate=ensemble_rate, smile_alpha=smile_alpha,
         )  # fmt: skip
         # Resumable state.
@@ -513,11 +513,12 @@ class DAggerCallback(L.Callback):
         """
         start = time.perf_counter()
         per_palette = {}
+        learner = self.method.learner(pl_module)
         for i, palette in enumerate(self.validation_palettes):
             per_palette[palette] = rollout(
                 self._vector_env(),
                 validation_seeds(self.validation_episodes),
-                policy=pl_module,
+                policy=learner,
                 beta=0.0,
                 palette=palette,
                 video_episodes=1 if self.log_video and i == 0 else 0,
@@ -569,7 +570,7 @@ class DAggerCallback(L.Callback):
         results = rollout(
             self._vector_env(),
             [TEST_BASE + i for i in range(self.test_episodes)],
-            policy=pl_module,
+            policy=self.method.learner(pl_module),
             beta=0.0,
             palette=self.validation_palettes[0],
             progress=f"round {round_index} test ({self.validation_palettes[0]})" if trainer.is_global_zero else None,

@@ -32,20 +32,30 @@ A round whose beta is 1 (round 0 of the default schedule) is the expert's
 demonstration under every method: it drives and labels everything, which is the
 behaviour-cloning start HG-DAgger and EnsembleDAgger assume.
 
-Forward training (a non-stationary policy per time segment) is not built: it
-needs a policy that knows the step and one network per segment (``docs/design.md``).
+- ``forward-training`` (Ross & Bagnell 2010): a non-stationary policy, one network
+  per time segment of the episode. T = 1000 steps would need 1000 networks and
+  1000 rounds, so the practical form is K segments of ceil(T / K) steps with
+  K = ``dagger.rounds``: one segment per round, the number of networks the label
+  budget pays for. Segment s's network is the learner as it stood after round s.
+  Round r (r >= 1) drives segments 0..r-1 with their frozen networks, then the
+  expert drives segment r and labels it, and the episode ends there: nothing
+  after it would be labelled. The live network trains on the aggregate, which is
+  the practical form here too: Ross & Bagnell train pi_t on time t's states
+  alone, and with one round's data per segment that would leave each network a
+  few thousand states. ``load_learner`` rebuilds the K networks from a checkpoint.
 """
 
 from __future__ import annotations
 
 import copy
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-METHODS = ("dagger", "hg-dagger", "ensemble-dagger", "smile")
+METHODS = ("dagger", "hg-dagger", "ensemble-dagger", "smile", "forward-training")
 # The methods' default settings (the callback's flags default to these).
 HG_DISTANCE, HG_HEADING, ENSEMBLE_RATE, SMILE_ALPHA = 5.5, 0.6, 0.2, 0.5
 # States of the aggregate the ensemble's doubt is measured on to set its threshold.
@@ -60,11 +70,14 @@ class Step:
         expert_acts: bool [n], True where the expert's action is executed.
         labelled: bool [n], True where the state joins the aggregate with the expert's label.
         learner_actions: [n, 3] the learner's actions (where it ran), or None.
+        stop: bool [n], True where the episode ends after this step (nothing after
+            it would be labelled), or None: episodes end with the env's own end.
     """
 
     expert_acts: np.ndarray
     labelled: np.ndarray
     learner_actions: np.ndarray | None
+    stop: np.ndarray | None = None
 
 
 class Rule:
@@ -93,8 +106,20 @@ class BetaMixing(Rule):
 
     def step(self, episodes, obs, track_error) -> Step:
         expert_acts = np.array([e.rng.random() < self.beta if e is not None else True for e in episodes])
-        learner = self.policy.act(obs) if self.needs_learner else None
+        learner = act(self.policy, obs, episodes) if self.needs_learner else None
         return Step(expert_acts, np.ones(len(episodes), dtype=bool), learner)
+
+
+def act(policy, obs: np.ndarray, episodes: Sequence[Any]) -> np.ndarray:
+    """The policy's actions; a non-stationary one (``act_at``) is told each slot's step."""
+    if hasattr(policy, "act_at"):
+        return policy.act_at(obs, _steps(episodes))
+    return policy.act(obs)
+
+
+def _steps(episodes: Sequence[Any]) -> np.ndarray:
+    """The step each slot's episode is at (0 for an idle slot)."""
+    return np.array([e.result.length if e is not None else 0 for e in episodes], dtype=np.int64)
 
 
 class HumanGate(Rule):
@@ -152,6 +177,69 @@ class StochasticMixture(Rule):
         return Step(choice == 0, np.ones(len(episodes), dtype=bool), learner)
 
 
+class SegmentedDriving(Rule):
+    """Forward training's round ``segment``: the segments learnt so far drive their own
+    steps, the expert drives this one and labels it, and the episode ends with it."""
+
+    def __init__(self, policy: SegmentedPolicy, segment: int) -> None:
+        self.policy = policy
+        self.segment = segment
+
+    def step(self, episodes, obs, track_error) -> Step:
+        steps = _steps(episodes)
+        segment = steps // self.policy.segment_length
+        stop = (steps + 1) // self.policy.segment_length > self.segment
+        return Step(segment >= self.segment, segment == self.segment, self.policy.act_at(obs, steps), stop)
+
+
+class SegmentedPolicy:
+    """A non-stationary policy: network k acts at the steps of segment k (the last one
+    beyond them); ``act_at(frames, steps)`` is its ``act``. ``train``/``eval`` and
+    ``training`` apply to every network, as a module's would (this module imports no
+    torch: the env workers import it)."""
+
+    def __init__(self, segments: Sequence[Any], segment_length: int) -> None:
+        if segment_length < 1 or not segments:
+            raise ValueError(f"A segmented policy needs networks and a segment length >= 1, got {segment_length}.")
+        self.segments = list(segments)
+        self.segment_length = segment_length
+        self.action_set = segments[0].action_set
+
+    @property
+    def training(self) -> bool:
+        return any(s.training for s in self.segments)
+
+    def train(self, mode: bool = True) -> SegmentedPolicy:
+        for s in self.segments:
+            s.train(mode)
+        return self
+
+    def eval(self) -> SegmentedPolicy:
+        return self.train(False)
+
+    def act_at(self, obs: np.ndarray, steps: np.ndarray) -> np.ndarray:
+        which = np.minimum(np.asarray(steps) // self.segment_length, len(self.segments) - 1)
+        actions = np.empty((len(obs), 3), dtype=np.float32)
+        for k in np.unique(which):
+            actions[which == k] = self.segments[k].act(obs[which == k])
+        return actions
+
+    def act(self, obs: np.ndarray) -> np.ndarray:
+        raise TypeError("A forward-training policy acts by the step; call act_at(frames, steps).")
+
+
+def _past(policy, weights: dict[str, Any]):
+    """A frozen copy of ``policy`` holding ``weights`` (an earlier round's learner)."""
+    past = copy.deepcopy(policy)
+    past._compiled_forward = None  # a copied torch.compile wrapper would still call the live module
+    past.load_state_dict(weights)
+    return past
+
+
+def _snapshot(policy) -> dict[str, Any]:
+    return {k: v.detach().clone() for k, v in policy.state_dict().items()}
+
+
 class Method:
     """A DAgger variant: its settings, its rule for each round, and what it must keep across rounds."""
 
@@ -164,6 +252,11 @@ class Method:
     def round_metrics(self, round_index: int) -> dict[str, float]:
         """What the method chose for a round, for the loggers and history.json."""
         return {}
+
+    def learner(self, policy):
+        """The pure learner that validation and tests drive: the live policy, except for
+        a non-stationary method."""
+        return policy
 
     def check(self, policy) -> None:
         """Refuse a policy the method cannot drive (raise ``ValueError``)."""
@@ -254,13 +347,8 @@ class SMILe(Method):
     def rule(self, round_index, beta, policy, aggregate=None) -> Rule:
         if beta >= 1.0 or round_index == 0:
             return BetaMixing(1.0, policy)
-        self.snapshots[round_index] = {k: v.detach().clone() for k, v in policy.state_dict().items()}
-        learners = []
-        for r in sorted(self.snapshots)[:-1]:
-            past = copy.deepcopy(policy)
-            past._compiled_forward = None  # a copied torch.compile wrapper would still call the live module
-            past.load_state_dict(self.snapshots[r])
-            learners.append(past)
+        self.snapshots[round_index] = _snapshot(policy)
+        learners = [_past(policy, self.snapshots[r]) for r in sorted(self.snapshots)[:-1]]
         return StochasticMixture([*learners, policy], self.weights(len(learners) + 1))
 
     def state_dict(self) -> dict[str, Any]:
@@ -270,10 +358,61 @@ class SMILe(Method):
         self.snapshots = {int(k): v for k, v in state.get("snapshots", {}).items()}
 
 
-def make_method(name: str, seed: int = 0, **settings: Any) -> Method:
+class ForwardTraining(Method):
+    name = "forward-training"
+
+    def __init__(self, rounds: int, max_episode_steps: int) -> None:
+        if rounds < 2:
+            raise ValueError(
+                f"dagger.method forward-training needs at least 2 rounds (one per time segment), got {rounds}."
+            )
+        self.segment_length = math.ceil(max_episode_steps / rounds)
+        self.snapshots: dict[int, dict[str, Any]] = {}  # segment -> its network's weights, once frozen
+
+    def rule(self, round_index, beta, policy, aggregate=None) -> Rule:
+        if round_index == 0:
+            return BetaMixing(1.0, policy)  # the demonstration: segment 0's network trains on it
+        self.snapshots[round_index - 1] = _snapshot(policy)  # segment r-1's network is frozen now
+        return SegmentedDriving(self.learner(policy), round_index)
+
+    def learner(self, policy) -> SegmentedPolicy:
+        """The frozen segments' networks, then the live one for the rest."""
+        return segmented(policy, self.snapshots, self.segment_length)
+
+    def round_metrics(self, round_index: int) -> dict[str, float]:
+        return {"segment_length": float(self.segment_length)} if round_index > 0 else {}
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"segment_length": self.segment_length, "snapshots": {str(k): v for k, v in self.snapshots.items()}}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.snapshots = {int(k): v for k, v in state.get("snapshots", {}).items()}
+
+
+def segmented(policy, snapshots: dict[int, dict[str, Any]], segment_length: int) -> SegmentedPolicy:
+    """``policy`` behind the frozen networks of ``snapshots`` (segment -> weights)."""
+    return SegmentedPolicy([*(_past(policy, snapshots[k]) for k in sorted(snapshots)), policy], segment_length)
+
+
+def load_learner(path):
+    """The learner a checkpoint holds: its policy (``load_policy``), or, for a
+    forward-training run, the segmented policy of its frozen networks and that policy."""
+    from dagger_lightning.models import load_policy, read_checkpoint
+
+    policy = load_policy(path)
+    for state in read_checkpoint(path).get("callbacks", {}).values():
+        method = state.get("method", {}) if isinstance(state, dict) else {}
+        if "segment_length" in method:
+            snapshots = {int(k): v for k, v in method["snapshots"].items()}
+            return segmented(policy, snapshots, int(method["segment_length"])).eval()
+    return policy
+
+
+def make_method(name: str, seed: int = 0, rounds: int = 4, max_episode_steps: int = 1000, **settings: Any) -> Method:
     """The method called ``name``; ``settings`` are the callback's ``dagger.*`` flags of that method
     (``hg_distance``, ``hg_heading``, ``ensemble_threshold``, ``ensemble_rate``, ``smile_alpha``),
-    defaulting to the constants above."""
+    defaulting to the constants above; forward training's segments follow ``rounds`` and
+    ``max_episode_steps``."""
     if name == "dagger":
         return Method()
     if name == "hg-dagger":
@@ -282,6 +421,8 @@ def make_method(name: str, seed: int = 0, **settings: Any) -> Method:
         return EnsembleDAgger(settings.get("ensemble_threshold"), settings.get("ensemble_rate", ENSEMBLE_RATE), seed)
     if name == "smile":
         return SMILe(settings.get("smile_alpha", SMILE_ALPHA))
+    if name == "forward-training":
+        return ForwardTraining(rounds, max_episode_steps)
     raise ValueError(f"Unknown dagger.method {name!r}; valid: {', '.join(METHODS)}.")
 
 

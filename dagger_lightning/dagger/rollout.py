@@ -438,21 +438,27 @@ def rollout(
             with _workers_alive(envs):
                 obs, reward, terminated, truncated, info = envs.step(actions)
             seen = _Privileged.of(info)
-            finished = []
-            for slot, episode in enumerate(slots.episodes):
-                if episode is None:
-                    continue
-                episode.result.episode_return += float(reward[slot])
-                episode.result.length += 1
-                if rec.keep_frames and step.labelled[slot]:
-                    episode.rewards.append(float(reward[slot]))
-                if terminated[slot] or truncated[slot]:
-                    _finish(episode, info, slot, bool(terminated[slot]), obs[slot], rec)
-                    finished.append(slot)
-                    bar.update(1)
+            finished = _advance(slots.episodes, step, reward, terminated, truncated, info, obs, rec)
             if finished:
+                bar.update(len(finished))
                 obs, seen = _restart(slots, finished, obs, seen)
     return [slots.results[i] for i in range(len(seeds))]
+
+
+def _advance(episodes, step: Step, reward, terminated, truncated, info, obs, rec: _Recording) -> list[int]:
+    """Count the step just taken in every live episode and close those it ended; their slots."""
+    finished = []
+    for slot, episode in enumerate(episodes):
+        if episode is None:
+            continue
+        episode.result.episode_return += float(reward[slot])
+        episode.result.length += 1
+        if rec.keep_frames and step.labelled[slot]:
+            episode.rewards.append(float(reward[slot]))
+        if terminated[slot] or truncated[slot] or (step.stop is not None and step.stop[slot]):
+            _finish(episode, info, slot, bool(terminated[slot]), obs[slot], rec)
+            finished.append(slot)
+    return finished
 
 
 def _restart(slots: _Slots, finished: list[int], obs: np.ndarray, seen: _Privileged):

@@ -167,7 +167,7 @@ class AggregatedDataModule(L.LightningDataModule):
     ) -> tuple[list[tuple[np.ndarray, np.ndarray]], np.ndarray, np.ndarray]:
         assert self.store is not None, "setup() first"
         arrays = self.store.open()
-        episodes = np.concatenate([m["episode"] for _, m in arrays]) if arrays else np.zeros(0, np.int64)
+        episodes = np.concatenate([m["seed"] for _, m in arrays]) if arrays else np.zeros(0, np.int64)
         # Episode ordinals in append order: a new id starts wherever the id changes.
         change = np.ones(len(episodes), dtype=bool)
         change[1:] = episodes[1:] != episodes[:-1]

@@ -46,9 +46,8 @@ META_DTYPE = np.dtype(
         ),  # class per head under the manifest's action set; -1 = no head
         ("learner_acted", "u1"),  # 1 if the learner's action was executed at this state
         ("round", "<i4"),
-        ("episode", "<i8"),  # the episode's env seed: unique within a run
         ("step", "<i4"),
-        ("seed", "<i8"),
+        ("seed", "<i8"),  # the episode's env seed, unique within a run (< 0: imported from a dataset)
         ("palette", "S8"),
         ("reward", "<f4"),  # the env's reward for the step taken at this state (NaN: not recorded)
     ]
@@ -131,7 +130,7 @@ class StoredEpisode(NamedTuple):
 
     shard: str
     frames: np.ndarray  # (T, 96, 96, 3) uint8
-    meta: np.ndarray  # (T,) META_DTYPE (older stores lack "reward")
+    meta: np.ndarray  # (T,) META_DTYPE (older stores lack "reward" and have an "episode" copy of "seed")
     final_frame: np.ndarray | None  # the observation after the last step; None in older stores
     terminated: bool | None  # None in older stores
     length: int | None  # the steps the episode ran; None in older stores
@@ -288,7 +287,6 @@ class AggregateStore:
             meta["label"][span] = e.labels
             meta["learner_acted"][span] = e.learner_acted
             meta["round"][span] = e.round
-            meta["episode"][span] = e.seed
             meta["step"][span] = e.steps
             meta["seed"][span] = e.seed
             meta["palette"][span] = e.palette.encode()
@@ -395,7 +393,7 @@ class AggregateStore:
             final = np.load(self.root / files["final"]["file"], mmap_mode="r") if "final" in files else None
             terminated, lengths = shard.get("terminated"), shard.get("lengths")
             # An episode's rows are contiguous, one seed each: the bounds are where the seed changes.
-            bounds = [0, *(np.flatnonzero(np.diff(meta["episode"])) + 1).tolist(), len(meta)]
+            bounds = [0, *(np.flatnonzero(np.diff(meta["seed"])) + 1).tolist(), len(meta)]
             for i, (start, end) in enumerate(zip(bounds, bounds[1:])):
                 yield StoredEpisode(
                     shard["name"], frames[start:end], meta[start:end],

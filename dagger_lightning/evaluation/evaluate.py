@@ -77,9 +77,9 @@ def evaluate(
     transform = None
     expert = None
     if ckpt_path is not None:
-        from dagger_lightning.models import load_policy
+        from dagger_lightning.dagger.methods import load_learner
 
-        learner = load_policy(ckpt_path)
+        learner = load_learner(ckpt_path)
         name = str(ckpt_path)
     elif policy == "expert":
         name = "expert"

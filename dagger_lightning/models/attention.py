@@ -11,18 +11,13 @@ from __future__ import annotations
 
 import torch
 import torch.nn.functional as F
-from torch import nn
 
 from dagger_lightning.models.base import PolicyModule, evaluating
-from dagger_lightning.models.components import (
-    AttentionGate,
-    ConvBlock,
-    RecurrentConvLayer,
-)
+from dagger_lightning.models.components.trunks import CHANNELS, AttentionTrunk
 
 
 class AttentionPolicy(PolicyModule):
-    """CNN policy with attention gates.
+    """CNN policy with attention gates: ``AttentionTrunk`` under the classification heads.
 
     Args:
         channels: output channels of the four stride-2 convolutions.
@@ -34,59 +29,38 @@ class AttentionPolicy(PolicyModule):
 
     def __init__(
         self,
-        channels: tuple[int, int, int, int] = (16, 32, 64, 128),
+        channels: tuple[int, int, int, int] = CHANNELS,
         attention_channels: int = 32,
         recurrent_steps: int = 0,
         **kwargs,
     ) -> None:
         super().__init__(**kwargs)
-        if len(channels) != 4 or min(channels) < 1:
-            raise ValueError(f"channels must be four positive integers, got {channels}.")
-        if attention_channels < 1:
-            raise ValueError(f"attention_channels must be at least 1, got {attention_channels}.")
         if self.recurrent and recurrent_steps < 1:
             raise ValueError(f"recurrent_steps must be at least 1, got {recurrent_steps}.")
-        c1, c2, c3, c4 = channels
-
-        def stage(a: int, b: int) -> nn.Module:
-            if not self.recurrent:
-                return ConvBlock(a, b)
-            return nn.Sequential(ConvBlock(a, b), RecurrentConvLayer(b, recurrent_steps))
-
-        self.stem = ConvBlock(3, c1)
-        self.stage2 = stage(c1, c2)
-        self.stage3 = stage(c2, c3)
-        self.stage4 = ConvBlock(c3, c4)
-        self.gates = nn.ModuleList(
-            [
-                AttentionGate(c2, c4, attention_channels),
-                AttentionGate(c3, c4, attention_channels),
-            ]
-        )
+        self.trunk = AttentionTrunk(channels, attention_channels, recurrent_steps if self.recurrent else 0)
         self._build_head()
-
-    def _forward_maps(self, x: torch.Tensor) -> tuple[torch.Tensor, list[torch.Tensor], list[torch.Tensor]]:
-        x2 = self.stage2(self.stem(x))
-        x3 = self.stage3(x2)
-        g = self.stage4(x3)
-        attended, alphas = zip(*(gate(fine, g) for gate, fine in zip(self.gates, (x2, x3))))
-        return g, list(attended), list(alphas)
-
-    def features(self, x: torch.Tensor) -> torch.Tensor:
-        g, attended, alphas = self._forward_maps(x)
-        pooled = [a.sum(dim=(2, 3)) / alpha.sum(dim=(2, 3)).clamp_min(1e-6) for a, alpha in zip(attended, alphas)]
-        return torch.cat([torch.flatten(g, 1), *pooled], dim=1)
+        self._register_load_state_dict_pre_hook(_trunk_keys_of_old_checkpoints)
 
     @torch.no_grad()
     def attention_maps(self, frames: torch.Tensor) -> torch.Tensor:
         """Attention coefficients ``[B, gates, H, W]`` in [0, 1] on the frames' own grid."""
         size = frames.shape[1:3] if frames.dtype == torch.uint8 else frames.shape[-2:]
         with evaluating(self):
-            _, _, alphas = self._forward_maps(self.preprocess(frames))
+            _, _, alphas = self.trunk.maps(self.preprocess(frames))
         return torch.cat(
             [F.interpolate(alpha, size=tuple(size), mode="bilinear", align_corners=False) for alpha in alphas],
             dim=1,
         ).clamp_(0.0, 1.0)
+
+
+# Checkpoints written before the trunk was its own module (2026-12-16) keep these at the top.
+_OLD_TRUNK_KEYS = ("stem.", "stage2.", "stage3.", "stage4.", "gates.")
+
+
+def _trunk_keys_of_old_checkpoints(state_dict, prefix, *args) -> None:
+    """Move an older checkpoint's ``stem.``/``stage*.``/``gates.`` weights under ``trunk.``."""
+    for key in [k for k in state_dict if k.startswith(tuple(prefix + p for p in _OLD_TRUNK_KEYS))]:
+        state_dict[prefix + "trunk." + key[len(prefix) :]] = state_dict.pop(key)
 
 
 class RecurrentAttentionPolicy(AttentionPolicy):
@@ -103,7 +77,7 @@ class RecurrentAttentionPolicy(AttentionPolicy):
 
     def __init__(
         self,
-        channels: tuple[int, int, int, int] = (16, 32, 64, 128),
+        channels: tuple[int, int, int, int] = CHANNELS,
         attention_channels: int = 32,
         recurrent_steps: int = 4,
         **kwargs,

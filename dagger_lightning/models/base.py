@@ -3,8 +3,13 @@
 A policy maps env-native frames (uint8, ``[B, 96, 96, 3]``) to logits over the
 action set's heads. Normalisation and resizing happen inside ``forward`` so a
 checkpoint carries its own preprocessing; ``act`` is the rollout interface and
-returns CarRacing actions. Subclasses build ``self.trunk`` (frames -> features)
-and then call ``self._build_head()``.
+returns CarRacing actions. The network under the heads is a plain ``nn.Module``
+trunk (preprocessed frames -> flat features; ``components/trunks.py``): the named
+policies build theirs, and ``PolicyModule(trunk=...)`` takes any, as
+lightning-hydra-template injects its ``net``::
+
+    python -m dagger_lightning fit --config configs/quickstart.yaml \
+        --model PolicyModule --model.trunk ConvTrunk --model.trunk.channels [8,16,32,64]
 
 Train one from the command line::
 
@@ -100,6 +105,10 @@ class PolicyModule(L.LightningModule):
             log-probabilities and ``act_with_doubt`` reports how much they disagree
             (``--dagger.method ensemble-dagger`` gates on it). 1 = one head. An
             ensemble trains through ``member_logits``, which ``compile`` does not wrap.
+        trunk: the network under the heads, for ``PolicyModule`` itself (the named
+            policies build their own): any ``nn.Module`` from ``[B, 3, S, S]`` to
+            features. A checkpoint rebuilds it from its class and ``init_args``
+            (which the trunks of ``components/trunks.py`` keep).
     """
 
     def __init__(
@@ -122,6 +131,7 @@ class PolicyModule(L.LightningModule):
         channels_last: bool = False,
         compile: bool = False,
         ensemble: int = 1,
+        trunk: nn.Module | None = None,
     ) -> None:
         super().__init__()
         if ensemble < 1:
@@ -142,8 +152,13 @@ class PolicyModule(L.LightningModule):
         if normalize not in NORMALIZATIONS:
             raise ValueError(f"Unknown normalize {normalize!r}; valid: {', '.join(NORMALIZATIONS)}.")
         self.augmentation = build_augmentation(augment or ())
-        self.save_hyperparameters()
+        self.save_hyperparameters(ignore=["trunk"])  # a module is no hyperparameter: the checkpoint records it
         self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
+        if trunk is not None:
+            if type(self) is not PolicyModule:
+                raise ValueError(f"{type(self).__name__} builds its own trunk; pass trunk to PolicyModule itself.")
+            self.trunk = trunk
+            self._build_head()
 
     # -- construction (called by subclasses) --------------------------------------
     def _feature_size(self) -> int:
@@ -363,6 +378,12 @@ class PolicyModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["policy_class"] = f"{type(self).__module__}.{type(self).__qualname__}"
         checkpoint["action_set"] = asdict(self.action_set)
+        if type(self) is PolicyModule:  # an injected trunk: what rebuilds it
+            trunk = type(self.trunk)
+            checkpoint["trunk"] = {
+                "class_path": f"{trunk.__module__}.{trunk.__qualname__}",
+                "init_args": getattr(self.trunk, "init_args", None),
+            }
 
 
 def _ensemble_mean(members: list[list[torch.Tensor]]) -> list[torch.Tensor]:
@@ -445,9 +466,27 @@ def load_policy(path: str | Path, map_location: str = "cpu") -> PolicyModule:
         ValueError: the file is not a dagger_lightning policy checkpoint.
     """
     checkpoint = read_checkpoint(path, map_location)
-    module_name, _, class_name = checkpoint["policy_class"].rpartition(".")
-    cls = getattr(importlib.import_module(module_name), class_name)
-    policy = cls(**constructor_arguments(checkpoint["hyper_parameters"]))
+    cls = _named_class(checkpoint["policy_class"])
+    arguments = constructor_arguments(checkpoint["hyper_parameters"])
+    if "trunk" in checkpoint:
+        arguments["trunk"] = _trunk(path, checkpoint["trunk"])
+    policy = cls(**arguments)
     policy.load_state_dict(checkpoint["state_dict"])
     policy.eval()
     return policy
+
+
+def _named_class(class_path: str) -> type:
+    module_name, _, class_name = class_path.rpartition(".")
+    return getattr(importlib.import_module(module_name), class_name)
+
+
+def _trunk(path: str | Path, spec: dict[str, Any]) -> nn.Module:
+    """The injected trunk a checkpoint names, rebuilt from its class and ``init_args``."""
+    if spec.get("init_args") is None:
+        raise ValueError(
+            f"Checkpoint {str(path)!r} holds a trunk of class {spec['class_path']!r} that does not record its "
+            "init_args; give the trunk an init_args dict (as components/trunks.py's do), or build it yourself "
+            "and load the checkpoint's state_dict."
+        )
+    return _named_class(spec["class_path"])(**spec["init_args"])

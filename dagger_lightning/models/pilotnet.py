@@ -14,6 +14,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from dagger_lightning.models.base import FRAME_SIZE, PolicyModule, evaluating
+from dagger_lightning.models.components.trunks import PilotNetTrunk
 
 
 class PilotNetPolicy(PolicyModule):
@@ -32,21 +33,7 @@ class PilotNetPolicy(PolicyModule):
                 f"PilotNetPolicy regresses one action and has no ensemble; got --model.ensemble {self.ensemble_size} "
                 "(ensembles are for FeedForwardPolicy, RecurrentPolicy, AttentionPolicy, RecurrentAttentionPolicy)."
             )
-        layers, width = [], 3
-        for out, kernel, stride in (
-            (24, 5, 2),
-            (36, 5, 2),
-            (48, 5, 2),
-            (64, 3, 1),
-            (64, 3, 1),
-        ):
-            layers += [
-                nn.Conv2d(width, out, kernel, stride),
-                nn.BatchNorm2d(out),
-                nn.ReLU(inplace=True),
-            ]
-            width = out
-        self.trunk = nn.Sequential(*layers)
+        self.trunk = PilotNetTrunk()
         # DAVE-2's 100-50-10 stack, a regression head: no classification heads, class counts or accuracies.
         features = self._feature_size()
         self.head = nn.Sequential(

@@ -127,6 +127,8 @@ class DaggerCLI(LightningCLI):
         init_args = dict(vars(model.init_args)) if model.get("init_args") else {}
         checkpoint = check_checkpoint_matches(ckpt_path, model.class_path, init_args)
         hparams = constructor_arguments(checkpoint["hyper_parameters"])
+        if "trunk" in checkpoint:  # an injected trunk is no hyperparameter; the checkpoint names it
+            hparams["trunk"] = checkpoint["trunk"]
         self.config = self.parser.parse_object(
             {subcommand: {"model": {"class_path": checkpoint["policy_class"], "init_args": hparams}}}, self.config
         )
@@ -165,8 +167,10 @@ def _resolve_model_name(argv: list[str]) -> list[str]:
             continue
         if value not in names:
             valid = ", ".join(f"{short} ({cls.__name__})" for short, cls in ARCHITECTURES.items())
-            raise ValueError(f"Unknown architecture --model {value!r}; valid architectures are: {valid}; "
-                             "or PolicyModule with --model.trunk CLASS (components/trunks.py).")
+            raise ValueError(
+                f"Unknown architecture --model {value!r}; valid architectures are: {valid}; "
+                "or PolicyModule with --model.trunk CLASS (components/trunks.py)."
+            )
         argv[index] = names[value] if index == i + 1 else f"--model={names[value]}"
     return argv
 

@@ -74,8 +74,8 @@ def drive(
     screenshot: str | Path | None = None,
 ) -> dict:
     """Drive ``episodes`` tracks with the learner and the keyboard; a summary of what was recorded."""
-    from dagger_lightning.envs.palettes import check_palette
     from dagger_lightning.dagger.methods import load_learner
+    from dagger_lightning.envs.palettes import check_palette
     from dagger_lightning.runfolder import HISTORY_FILE, RunLock
 
     ckpt_path = Path(ckpt_path)

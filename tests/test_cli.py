@@ -45,8 +45,13 @@ def test_help_lists_the_dagger_section():
                           capture_output=True, text=True, timeout=120)  # fmt: skip
     assert done.returncode == 0
     assert "--dagger.rounds" in done.stdout and "--dagger.beta" in done.stdout
-    for flag in ("--dagger.method", "--dagger.hg_distance", "--dagger.ensemble_rate", "--dagger.smile_alpha",
-                 "forward-training"):
+    for flag in (
+        "--dagger.method",
+        "--dagger.hg_distance",
+        "--dagger.ensemble_rate",
+        "--dagger.smile_alpha",
+        "forward-training",
+    ):
         assert flag in done.stdout
     assert done.stdout.startswith("usage: python -m dagger_lightning")
 

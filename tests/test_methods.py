@@ -220,7 +220,8 @@ def test_every_round_with_beta_one_is_the_experts_demonstration():
 
 def test_unknown_method_is_refused_with_the_valid_names():
     with pytest.raises(
-        ValueError, match="Unknown dagger.method 'q-dagger'; valid: dagger, hg-dagger, ensemble-dagger, smile, forward-training"
+        ValueError,
+        match="Unknown dagger.method 'q-dagger'; valid: dagger, hg-dagger, ensemble-dagger, smile, forward-training",
     ):
         make_method("q-dagger")
 
@@ -310,3 +311,24 @@ def test_forward_training_freezes_one_network_per_round_and_survives_a_state_rou
     assert np.array_equal(restored.learner(policy).act_at(frames, np.array([0, 1])), before)
     with pytest.raises(TypeError, match="act_at"):
         learner.act(frames)
+    # A resume with other segments, or under another method's state, is refused in one sentence.
+    with pytest.raises(ValueError, match="segments of 250 steps, but .* now make them 334"):
+        ForwardTraining(rounds=3, max_episode_steps=1000).load_state_dict(method.state_dict())
+    with pytest.raises(ValueError, match="not trained with --dagger.method forward-training"):
+        ForwardTraining(rounds=4, max_episode_steps=1000).load_state_dict({"thresholds": {}})
+    with pytest.raises(ValueError, match="each segment starting inside the episode"):
+        ForwardTraining(rounds=30, max_episode_steps=100)  # segments of 4 steps: the 26th would start at 100
+    # A later round with beta 1 is a demonstration, as under every method; its segment is frozen all the same.
+    demo = method.rule(2, 1.0, policy)
+    assert demo.beta == 1.0 and sorted(method.snapshots) == [0, 1]
+
+
+def test_forward_training_leaves_an_idle_slot_to_the_expert():
+    policy = SegmentedPolicy([Counting(-0.3), Counting(0.3)], 30)
+    step = SegmentedDriving(policy, 1).step([_Steps(10), None], np.zeros((2, 96, 96, 3), np.uint8), np.zeros((2, 2)))
+    assert step.expert_acts.tolist() == [False, True]
+
+
+class _Steps:
+    def __init__(self, length):
+        self.result = type("Result", (), {"length": length})()

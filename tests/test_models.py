@@ -237,19 +237,36 @@ def test_an_injected_trunk_trains_under_the_heads_and_its_checkpoint_rebuilds_it
     assert all(torch.equal(a, b) for a, b in zip(named.state_dict().values(), injected.state_dict().values()))
     with pytest.raises(ValueError, match="builds its own trunk"):
         FeedForwardPolicy(trunk=ConvTrunk())
-    # A trunk that keeps no init_args is refused at load, in one sentence.
+    # A trunk from outside the project trains, but its checkpoint is not rebuilt: one sentence says so.
     bare = PolicyModule(trunk=nn.Sequential(nn.Conv2d(3, 4, 4, 2), nn.ReLU()))
     trainer.strategy.connect(bare)
     trainer.save_checkpoint(tmp_path / "bare.ckpt")
-    with pytest.raises(ValueError, match="does not record its init_args"):
+    with pytest.raises(ValueError, match="foreign trunk 'torch.nn.modules.container.Sequential'.*load its state_dict"):
         load_policy(tmp_path / "bare.ckpt")
+    with pytest.raises(ValueError, match="PolicyModule needs a trunk: --model.trunk CLASS"):
+        PolicyModule()
+
+
+def test_a_checkpoint_naming_a_foreign_trunk_runs_nothing(tmp_path):
+    from dagger_lightning.models import PolicyModule
+    from dagger_lightning.models.components.trunks import ConvTrunk
+
+    policy = PolicyModule(trunk=ConvTrunk())
+    checkpoint = {"state_dict": policy.state_dict(), "hyper_parameters": dict(policy.hparams)}
+    policy.on_save_checkpoint(checkpoint)
+    marker = tmp_path / "ran"
+    checkpoint["trunk"] = {"class_path": "os.system", "init_args": {"command": f"touch {marker}"}}
+    torch.save(checkpoint, tmp_path / "crafted.ckpt")
+    with pytest.raises(ValueError, match="names a foreign trunk 'os.system'"):
+        load_policy(tmp_path / "crafted.ckpt")
+    assert not marker.exists()
 
 
 def test_checkpoints_from_before_the_trunk_module_still_load():
     # Attention policies kept their stages at the top (stem., stage2., ..., gates.) until 2026-12-16.
     torch.manual_seed(0)
     policy = AttentionPolicy().eval()
-    old = {(k[len("trunk."):] if k.startswith("trunk.") else k): v for k, v in policy.state_dict().items()}
+    old = {(k[len("trunk.") :] if k.startswith("trunk.") else k): v for k, v in policy.state_dict().items()}
     assert "stem.0.weight" in old and "trunk.stem.0.weight" not in old
     reloaded = AttentionPolicy().eval()
     reloaded.load_state_dict(old)

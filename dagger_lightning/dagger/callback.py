@@ -9,7 +9,7 @@ The loop, as the paper's pseudo-code reads::
                           round i + 1: roll out pi_{i+1}, label, append to D
 
 ``--dagger.method`` swaps the rule of the rollouts (who acts, which states are
-labelled: HG-DAgger, EnsembleDAgger, SMILe; ``methods.py``); the loop stays this one.
+labelled: HG-DAgger, EnsembleDAgger, SMILe, forward training; ``methods.py``); the loop stays this one.
 
 Data is appended in ``on_train_epoch_end`` because Lightning rebuilds loaders
 before ``on_train_epoch_start`` (Lightning issue #20407).
@@ -171,8 +171,8 @@ class DAggerCallback(L.Callback):
         self.log_video = log_video
         self.test_episodes = test_episodes
         self.method = make_method(
-            method, seed, rounds, max_episode_steps, hg_distance=hg_distance, hg_heading=hg_heading, ensemble_threshold=ensemble_threshold,
-            ensemble_rate=ensemble_rate, smile_alpha=smile_alpha,
+            method, seed, rounds, max_episode_steps, hg_distance=hg_distance, hg_heading=hg_heading,
+            ensemble_threshold=ensemble_threshold, ensemble_rate=ensemble_rate, smile_alpha=smile_alpha,
         )  # fmt: skip
         # Resumable state.
         self.collected_rounds = 0
@@ -198,6 +198,7 @@ class DAggerCallback(L.Callback):
             "epochs": list(self.epochs),
             "timings": dict(self.timings),
             "method": self.method.state_dict(),
+            "method_name": self.method.name,
             "labels": {str(k): v for k, v in self.labels.items()},
             "test_returns": {str(k): v for k, v in self.test_returns.items()},
         }
@@ -210,6 +211,12 @@ class DAggerCallback(L.Callback):
         self.history = list(state_dict["history"])
         self.epochs = list(state_dict.get("epochs", []))
         self.timings = dict(state_dict.get("timings", self.timings))
+        stored = state_dict.get("method_name", self.method.name)  # older checkpoints do not say
+        if stored != self.method.name:
+            raise ValueError(
+                f"This run was trained with --dagger.method {stored}; resume it with that method, "
+                f"not {self.method.name}."
+            )
         self.method.load_state_dict(state_dict.get("method", {}))
         self.labels = {int(k): dict(v) for k, v in state_dict.get("labels", {}).items()}
         self.test_returns = {int(k): list(v) for k, v in state_dict.get("test_returns", {}).items()}
@@ -287,6 +294,8 @@ class DAggerCallback(L.Callback):
         if not trainer.is_global_zero:
             return
         hparams = constructor_arguments(pl_module.hparams)
+        if getattr(pl_module, "trunk_spec", lambda: None)() is not None:  # injected: not a hyperparameter
+            hparams["trunk"] = pl_module.trunk_spec()
         body = {
             "version": HISTORY_VERSION,
             "model": type(pl_module).__name__,

@@ -189,7 +189,8 @@ class SegmentedDriving(Rule):
         steps = _steps(episodes)
         segment = steps // self.policy.segment_length
         stop = (steps + 1) // self.policy.segment_length > self.segment
-        return Step(segment >= self.segment, segment == self.segment, self.policy.act_at(obs, steps), stop)
+        idle = np.array([e is None for e in episodes])  # the expert drives an idle slot, as in every rule
+        return Step((segment >= self.segment) | idle, segment == self.segment, self.policy.act_at(obs, steps), stop)
 
 
 class SegmentedPolicy:
@@ -233,7 +234,7 @@ def _past(policy, weights: dict[str, Any]):
     past = copy.deepcopy(policy)
     past._compiled_forward = None  # a copied torch.compile wrapper would still call the live module
     past.load_state_dict(weights)
-    return past
+    return past.eval()  # it only acts: in eval mode its act() switches nothing
 
 
 def _snapshot(policy) -> dict[str, Any]:
@@ -362,17 +363,20 @@ class ForwardTraining(Method):
     name = "forward-training"
 
     def __init__(self, rounds: int, max_episode_steps: int) -> None:
-        if rounds < 2:
+        self.segment_length = math.ceil(max_episode_steps / max(rounds, 1))
+        if rounds < 2 or (rounds - 1) * self.segment_length >= max_episode_steps:
             raise ValueError(
-                f"dagger.method forward-training needs at least 2 rounds (one per time segment), got {rounds}."
+                f"dagger.method forward-training needs at least 2 rounds (one per time segment), each segment "
+                f"starting inside the episode; got {rounds} rounds of {max_episode_steps} steps."
             )
-        self.segment_length = math.ceil(max_episode_steps / rounds)
         self.snapshots: dict[int, dict[str, Any]] = {}  # segment -> its network's weights, once frozen
 
     def rule(self, round_index, beta, policy, aggregate=None) -> Rule:
         if round_index == 0:
             return BetaMixing(1.0, policy)  # the demonstration: segment 0's network trains on it
         self.snapshots[round_index - 1] = _snapshot(policy)  # segment r-1's network is frozen now
+        if beta >= 1.0:  # a demonstration round, as under every method; the segment is frozen all the same
+            return BetaMixing(1.0, policy)
         return SegmentedDriving(self.learner(policy), round_index)
 
     def learner(self, policy) -> SegmentedPolicy:
@@ -386,11 +390,23 @@ class ForwardTraining(Method):
         return {"segment_length": self.segment_length, "snapshots": {str(k): v for k, v in self.snapshots.items()}}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
+        if "segment_length" not in state and state:
+            raise ValueError(
+                "This run was not trained with --dagger.method forward-training; resume it with its own method."
+            )
+        stored = state.get("segment_length", self.segment_length)
+        if stored != self.segment_length:
+            raise ValueError(
+                f"This forward-training run has segments of {stored} steps, but --dagger.rounds and "
+                f"--dagger.max_episode_steps now make them {self.segment_length}; resume with the run's own settings."
+            )
         self.snapshots = {int(k): v for k, v in state.get("snapshots", {}).items()}
 
 
 def segmented(policy, snapshots: dict[int, dict[str, Any]], segment_length: int) -> SegmentedPolicy:
-    """``policy`` behind the frozen networks of ``snapshots`` (segment -> weights)."""
+    """``policy`` behind the frozen networks of ``snapshots`` (segment -> weights, segments 0..n-1)."""
+    if sorted(snapshots) != list(range(len(snapshots))):
+        raise ValueError(f"Forward training's frozen segments must be 0..n-1, got {sorted(snapshots)}.")
     return SegmentedPolicy([*(_past(policy, snapshots[k]) for k in sorted(snapshots)), policy], segment_length)
 
 

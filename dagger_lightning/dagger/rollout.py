@@ -12,7 +12,8 @@ state it reads (``ExpertLabels``), and the learner's forward pass runs batched
 in the main process.
 
 A policy is anything with ``act(frames) -> actions`` (uint8 ``[B, 96, 96, 3]`` ->
-float32 ``[B, 3]``) and an ``action_set``; nothing here knows the models.
+float32 ``[B, 3]``), or, non-stationary, ``act_at(frames, steps)`` (forward
+training's ``SegmentedPolicy``), and an ``action_set``; nothing here knows the models.
 """
 
 from __future__ import annotations

@@ -47,6 +47,19 @@ class QuantisedExpert:
         return quantised
 
 
+def _attention_maps(learner, frames: np.ndarray, steps: np.ndarray) -> np.ndarray:
+    """The gates' coefficients of the network that drove each frame (a forward-training
+    learner's segment network at that step)."""
+    import torch
+
+    if not hasattr(learner, "segments"):
+        return learner.attention_maps(torch.from_numpy(frames)).numpy()
+    which = np.minimum(steps // learner.segment_length, len(learner.segments) - 1)
+    return np.concatenate(
+        [learner.segments[k].attention_maps(torch.from_numpy(f[None])).numpy() for k, f in zip(which, frames)]
+    )
+
+
 def evaluate(
     *,
     policy: str | None = "expert",
@@ -90,6 +103,10 @@ def evaluate(
         name = "expert-quantised"
     else:
         raise ValueError(f"Unknown policy {policy!r}; valid policies: {', '.join(POLICIES)} (or --ckpt_path PATH).")
+    if attention_dir and not hasattr(getattr(learner, "segments", [learner])[-1], "attention_maps"):
+        raise ValueError(
+            "--attention needs the checkpoint of an attention policy (AttentionPolicy, RecurrentAttentionPolicy)."
+        )
     wants_pixels = learner is not None or video_dir is not None
     seeds = [seed + i for i in range(episodes)]
     key = (default_num_envs(num_envs), max_episode_steps, wants_pixels, expert)
@@ -121,15 +138,9 @@ def evaluate(
             write_video(enlarge(r.video), Path(video_dir) / f"{palette}_seed{r.seed}.mp4")
             frame_strip(r.video, Path(video_dir) / f"{palette}_seed{r.seed}.png")
     if attention_dir:
-        if learner is None or not hasattr(learner, "attention_maps"):
-            raise ValueError(
-                "--attention needs the checkpoint of an attention policy (AttentionPolicy, RecurrentAttentionPolicy)."
-            )
-        import torch
-
         for r in results:
             picks = np.linspace(0, len(r.video) - 1, 6).astype(int)
-            maps = learner.attention_maps(torch.from_numpy(r.video[picks])).numpy()
+            maps = _attention_maps(learner, r.video[picks], picks)
             attention_figure(
                 r.video[picks],
                 maps,

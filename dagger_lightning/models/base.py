@@ -9,7 +9,7 @@ policies build theirs, and ``PolicyModule(trunk=...)`` takes any, as
 lightning-hydra-template injects its ``net``::
 
     python -m dagger_lightning fit --config configs/quickstart.yaml \
-        --model PolicyModule --model.trunk ConvTrunk --model.trunk.channels [8,16,32,64]
+        --model PolicyModule --model.trunk ConvTrunk --model.trunk.channels "[8, 16, 32, 64]"
 
 Train one from the command line::
 
@@ -159,6 +159,11 @@ class PolicyModule(L.LightningModule):
                 raise ValueError(f"{type(self).__name__} builds its own trunk; pass trunk to PolicyModule itself.")
             self.trunk = trunk
             self._build_head()
+        elif type(self) is PolicyModule:
+            raise ValueError(
+                "PolicyModule needs a trunk: --model.trunk CLASS (e.g. ConvTrunk, components/trunks.py), "
+                "or a named architecture such as --model feedforward."
+            )
 
     # -- construction (called by subclasses) --------------------------------------
     def _feature_size(self) -> int:
@@ -378,12 +383,18 @@ class PolicyModule(L.LightningModule):
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         checkpoint["policy_class"] = f"{type(self).__module__}.{type(self).__qualname__}"
         checkpoint["action_set"] = asdict(self.action_set)
-        if type(self) is PolicyModule:  # an injected trunk: what rebuilds it
-            trunk = type(self.trunk)
-            checkpoint["trunk"] = {
-                "class_path": f"{trunk.__module__}.{trunk.__qualname__}",
-                "init_args": getattr(self.trunk, "init_args", None),
-            }
+        if self.trunk_spec() is not None:
+            checkpoint["trunk"] = self.trunk_spec()
+
+    def trunk_spec(self) -> dict[str, Any] | None:
+        """An injected trunk's class and ``init_args`` (what rebuilds it); None for a named policy."""
+        if type(self) is not PolicyModule:
+            return None
+        trunk = type(self.trunk)
+        return {
+            "class_path": f"{trunk.__module__}.{trunk.__qualname__}",
+            "init_args": getattr(self.trunk, "init_args", None),
+        }
 
 
 def _ensemble_mean(members: list[list[torch.Tensor]]) -> list[torch.Tensor]:
@@ -420,6 +431,12 @@ def read_checkpoint(path: str | Path, map_location: str = "cpu") -> dict[str, An
         )
     if not checkpoint["policy_class"].startswith("dagger_lightning."):
         raise ValueError(f"Checkpoint {str(path)!r} names a foreign class {checkpoint['policy_class']!r}.")
+    trunk = checkpoint.get("trunk", {}).get("class_path", "dagger_lightning.")
+    if not str(trunk).startswith("dagger_lightning."):
+        raise ValueError(
+            f"Checkpoint {str(path)!r} names a foreign trunk {trunk!r}; only the project's own trunks "
+            "(components/trunks.py) are rebuilt from a checkpoint: build yours and load its state_dict."
+        )
     return checkpoint
 
 
@@ -489,4 +506,10 @@ def _trunk(path: str | Path, spec: dict[str, Any]) -> nn.Module:
             "init_args; give the trunk an init_args dict (as components/trunks.py's do), or build it yourself "
             "and load the checkpoint's state_dict."
         )
-    return _named_class(spec["class_path"])(**spec["init_args"])
+    cls = _named_class(spec["class_path"])  # read_checkpoint refused any outside dagger_lightning
+    if not (isinstance(cls, type) and issubclass(cls, nn.Module)):
+        raise ValueError(
+            f"Checkpoint {str(path)!r} names a trunk {spec['class_path']!r} that is not a dagger_lightning "
+            "nn.Module; only the project's own trunks are rebuilt from a checkpoint."
+        )
+    return cls(**spec["init_args"])

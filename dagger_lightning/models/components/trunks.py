@@ -106,7 +106,9 @@ class AttentionTrunk(nn.Module):
         self.stage2 = stage(c1, c2)
         self.stage3 = stage(c2, c3)
         self.stage4 = ConvBlock(c3, c4)
-        self.gates = nn.ModuleList([AttentionGate(c2, c4, attention_channels), AttentionGate(c3, c4, attention_channels)])
+        self.gates = nn.ModuleList(
+            [AttentionGate(c2, c4, attention_channels), AttentionGate(c3, c4, attention_channels)]
+        )
         self.init_args = {
             "channels": [c1, c2, c3, c4],
             "attention_channels": attention_channels,

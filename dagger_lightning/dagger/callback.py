@@ -559,7 +559,7 @@ class DAggerCallback(L.Callback):
             for palette, palette_mean in palette_means.items():
                 record[f"dagger/return_{palette}"] = palette_mean
         if self.test_episodes:
-            record["dagger/test_return_mean"] = self._test(trainer, pl_module, round_index)
+            record["dagger/test_return_mean"] = self._test(trainer, learner, round_index)
         self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
         self._log(trainer, record)
         if improved:
@@ -573,13 +573,13 @@ class DAggerCallback(L.Callback):
             f"{len(results)} episodes ({by_palette}){' - new best' if improved else ''}."
         )
 
-    def _test(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> float:
+    def _test(self, trainer: L.Trainer, learner, round_index: int) -> float:
         """pi_i on the test seeds: a point of the labels-vs-return curve, never a selection criterion."""
         start = time.perf_counter()
         results = rollout(
             self._vector_env(),
             [TEST_BASE + i for i in range(self.test_episodes)],
-            policy=self.method.learner(pl_module),
+            policy=learner,  # the validated learner (a forward-training one is built once a round)
             beta=0.0,
             palette=self.validation_palettes[0],
             progress=f"round {round_index} test ({self.validation_palettes[0]})" if trainer.is_global_zero else None,

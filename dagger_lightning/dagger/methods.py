@@ -413,10 +413,11 @@ def segmented(policy, snapshots: dict[int, dict[str, Any]], segment_length: int)
 def load_learner(path):
     """The learner a checkpoint holds: its policy (``load_policy``), or, for a
     forward-training run, the segmented policy of its frozen networks and that policy."""
-    from dagger_lightning.models import load_policy, read_checkpoint
+    from dagger_lightning.models.base import policy_from_checkpoint, read_checkpoint
 
-    policy = load_policy(path)
-    for state in read_checkpoint(path).get("callbacks", {}).values():
+    checkpoint = read_checkpoint(path)  # read once: the policy and the callback's state
+    policy = policy_from_checkpoint(checkpoint, path)
+    for state in checkpoint.get("callbacks", {}).values():
         method = state.get("method", {}) if isinstance(state, dict) else {}
         if "segment_length" in method:
             snapshots = {int(k): v for k, v in method["snapshots"].items()}

@@ -482,7 +482,11 @@ def load_policy(path: str | Path, map_location: str = "cpu") -> PolicyModule:
         FileNotFoundError: the file does not exist.
         ValueError: the file is not a dagger_lightning policy checkpoint.
     """
-    checkpoint = read_checkpoint(path, map_location)
+    return policy_from_checkpoint(read_checkpoint(path, map_location), path)
+
+
+def policy_from_checkpoint(checkpoint: dict[str, Any], path: str | Path) -> PolicyModule:
+    """``load_policy`` for a checkpoint already read by ``read_checkpoint`` (``path`` names it in errors)."""
     cls = _named_class(checkpoint["policy_class"])
     arguments = constructor_arguments(checkpoint["hyper_parameters"])
     if "trunk" in checkpoint:

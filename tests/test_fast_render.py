@@ -60,7 +60,7 @@ def test_unsupported_surface_falls_back_to_gymnasium(monkeypatch):
 
 
 def test_car_polygons_are_gymnasiums(monkeypatch):
-    """The vectorised car draw hands pygame exactly the polygons Car.draw does, in order."""
+    """The vectorised car transform gives exactly the polygons Car.draw hands pygame, in order."""
     import pygame
 
     calls = []
@@ -76,6 +76,5 @@ def test_car_polygons_are_gymnasiums(monkeypatch):
         car_racing.car.draw(None, zoom, translation, angle, False)
         expected = [(color, [tuple(p) for p in points]) for color, points in calls]
         assert len(expected) >= 8  # four wheels and four hull parts, at least
-        calls.clear()
-        car_racing._draw_car(None, zoom, translation, angle)
-        assert [(color, [tuple(p) for p in points]) for color, points in calls] == expected, f"step {step}"
+        polygons, _ = car_racing._car_polygons(zoom, translation, angle)
+        assert [(list(color), [tuple(p) for p in points]) for color, points in polygons] == expected, f"step {step}"

@@ -63,6 +63,20 @@ def test_polygons_match_gfxdraw(seed):
     assert len(differing) == 0, f"{len(differing)} pixels differ, first at (y, x) = {differing[:3].tolist()}"
 
 
+def test_flipped_drawing_is_the_flip_of_the_drawing():
+    """``flip`` writes every pixel, blends included, where a top-to-bottom flip would put it."""
+    rng = np.random.default_rng(11)
+    upright = _noise_surface(rng)
+    shifts = raster.channel_shifts(upright)
+    pixels = pygame.surfarray.pixels2d(upright).T
+    flipped = np.ascontiguousarray(pixels[::-1])
+    for quad in _random_quads(rng, 300):
+        color = upright.map_rgb(tuple(int(c) for c in rng.integers(0, 256, size=3)))
+        raster.draw_polygon(pixels, quad, color, shifts)
+        raster.draw_polygon(flipped, quad, color, shifts, True)
+    np.testing.assert_array_equal(flipped, pixels[::-1])
+
+
 def test_blend_matches_sdl_gfx_unsigned_arithmetic():
     """The signed per-channel formula in ``_put_pixel`` equals SDL_gfx's uint32 one, for every value."""
     c, d = (a.ravel().astype(np.uint64) for a in np.meshgrid(np.arange(256), np.arange(256), indexing="ij"))

@@ -5,13 +5,14 @@ hands the visible ones to two gfxdraw calls each, builds a new 1000x800 surface,
 a flipped copy of it and a font every frame. Here the track's polygons are
 stacked once per track and transformed with numpy in one go, a compiled
 rasteriser (``raster.py``: SDL_gfx's own integer algorithms) culls and draws all
-of them in one call into a canvas that lives as long as the env, the flip is a
-row-reversed copy into a second persistent surface, and the font, the reward
-text and the scaled-down surface are reused. The car's vertices are transformed
-in one numpy pass and handed to the same ``pygame.draw.polygon`` calls; the
-indicators, the text and the final smoothscale are gymnasium's and pygame's own
-calls, so frames are bit-identical (``tests/test_fast_render.py`` checks whole
-episodes).
+of them in one call, upside down, straight into a surface that lives as long as
+the env, so no frame is ever flipped; the font, the reward text and the
+scaled-down surface are reused. The car's vertices are transformed in one numpy
+pass and handed to the same ``pygame.draw.polygon`` calls, on a scratch canvas
+holding a copy of the road around the car, whose box is then copied back
+flipped. The indicators, the text and the final smoothscale are gymnasium's and
+pygame's own calls, so frames are bit-identical (``tests/test_fast_render.py``
+checks whole episodes).
 
 Exactness traps (docs/design.md): pygame's ``rotate_rad`` reduces the angle with
 ``fmod(2 pi)`` and snaps angles within 1e-6 of a multiple of 90 degrees to exact
@@ -49,6 +50,9 @@ from dagger_lightning.envs import raster
 
 # pygame-ce's VECTOR_EPSILON: angles this close to k * 90 degrees rotate exactly.
 _PYGAME_VECTOR_EPSILON = 1e-6
+# Pixels around the car's points that pygame.draw.polygon may touch (it truncates or
+# rounds the float points, and outlines the filled shape): 2 is more than enough.
+_CAR_BOX_MARGIN = 2
 _TWO_PI = 2.0 * math.pi
 _HALF_PI = math.pi / 2.0
 
@@ -121,6 +125,15 @@ def _wheel_stripe(phase: float) -> np.ndarray | None:
     return np.array(white, dtype=np.float32)
 
 
+def _box(points: np.ndarray) -> tuple[slice, slice]:
+    """(rows, columns) of the window that hold every pixel polygons through ``points`` ((n, 2)) can draw."""
+    (x0, y0), (x1, y1) = np.floor(points.min(axis=0)).tolist(), np.ceil(points.max(axis=0)).tolist()
+    m = _CAR_BOX_MARGIN
+    rows = slice(max(0, int(y0) - m), max(0, min(WINDOW_H, int(y1) + m + 1)))
+    cols = slice(max(0, int(x0) - m), max(0, min(WINDOW_W, int(x1) + m + 1)))
+    return rows, cols
+
+
 def _surface_view(surface: pygame.Surface) -> np.ndarray:
     """(H, W) uint32 view of a surface's pixels; the surface stays locked while it lives."""
     return pygame.surfarray.pixels2d(surface).T
@@ -174,13 +187,15 @@ class FastRenderMixin:
         head[0] = self._mapped(self.bg_color)
         return np.concatenate([head, road])
 
-    def _draw_car(self, surface: pygame.Surface, zoom: float, translation, angle: float) -> None:
-        """``Car.draw`` without particles (the ``state_pixels`` case), its vertices transformed in one go.
+    def _car_polygons(self, zoom: float, translation, angle: float) -> tuple[list[tuple[list[int], list]], tuple]:
+        """``Car.draw``'s polygons without particles (the ``state_pixels`` case), in its order:
+        (colour, screen points) each, the vertices transformed in one go; and the
+        (rows, columns) box of the window they can draw on.
 
         Box2D's ``transform * v`` is float32 arithmetic (``b2Mul``), reproduced here
         with float32 numpy; the rotation, zoom and translation are ``transform``'s.
-        The polygons go to ``pygame.draw.polygon`` in gymnasium's order with the
-        same float coordinates (``tests/test_fast_render.py`` compares every call).
+        The points are the same floats ``Car.draw`` hands ``pygame.draw.polygon``
+        (``tests/test_fast_render.py`` compares every call).
         """
         car = self.car
         if self._car_parts is None or self._car_parts[0] is not car:
@@ -189,29 +204,30 @@ class FastRenderMixin:
                 for body in car.drawlist
             ]
             self._car_parts = (car, parts)
-        polygons, colors = [], []
+        frames, shapes, colors = [], [], []
         for obj, fixtures in self._car_parts[1]:
             frame = obj.transform  # a body's fixtures share it; Car.draw reads it once per fixture
             rotation, position = frame.q, frame.position
-            b2 = np.array([rotation.c, rotation.s, position[0], position[1]], dtype=np.float32)
+            b2 = (rotation.c, rotation.s, position[0], position[1])
             color = [int(c * 255) for c in obj.color]
             stripe = _wheel_stripe(obj.phase) if "phase" in obj.__dict__ else None
             for vertices in fixtures:  # Car.draw: each fixture, then the wheel's white stripe, if seen
-                polygons.append((b2, vertices))
+                frames.append(b2)
+                shapes.append(vertices)
                 colors.append(color)
                 if stripe is not None:
-                    polygons.append((b2, stripe))
+                    frames.append(b2)
+                    shapes.append(stripe)
                     colors.append(WHEEL_WHITE)
-        frames = np.array([b2 for b2, _ in polygons])
-        counts = [len(v) for _, v in polygons]
-        local = np.concatenate([v for _, v in polygons])
+        frames = np.array(frames, dtype=np.float32)
+        counts = [len(v) for v in shapes]
+        local = np.concatenate(shapes)
         c, s, px, py = (np.repeat(frames[:, i], counts) for i in range(4))
         world = np.stack([(c * local[:, 0] - s * local[:, 1]) + px, (s * local[:, 0] + c * local[:, 1]) + py], axis=-1)
-        screen = transform(world.astype(np.float64), angle, zoom, translation).tolist()
-        start = 0
-        for count, color in zip(counts, colors):
-            pygame.draw.polygon(surface, color=color, points=screen[start : start + count])
-            start += count
+        screen = transform(world.astype(np.float64), angle, zoom, translation)
+        points, ends = screen.tolist(), np.cumsum(counts).tolist()
+        polygons = [(color, points[end - count : end]) for color, count, end in zip(colors, counts, ends)]
+        return polygons, _box(screen)
 
     def _setup_surfaces(self) -> None:
         self._canvas = pygame.Surface((WINDOW_W, WINDOW_H))  # gymnasium's call: the same pixel format
@@ -223,7 +239,7 @@ class FastRenderMixin:
                 stacklevel=3,
             )
             return
-        self._canvas_pixels = _surface_view(self._canvas)  # drawn by raster and pygame.draw; never blitted
+        self._canvas_pixels = _surface_view(self._canvas)  # the car is drawn here; never blitted
         self._flipped = pygame.Surface((WINDOW_W, WINDOW_H), 0, self._canvas)
         self._scaled = {}
         self._shifts = raster.channel_shifts(self._canvas)
@@ -251,15 +267,24 @@ class FastRenderMixin:
         trans = (WINDOW_W / 2 + trans[0], WINDOW_H / 4 + trans[1])
 
         screen = transform(self._polygons, angle, zoom, trans)
-        raster.draw_road(self._canvas_pixels, screen, self._polygon_colors(), MAX_SHAPE_DIM, self._shifts)
-        if mode == "state_pixels":
-            self._draw_car(self._canvas, zoom, trans, angle)
-        else:  # rgb_array draws the skid particles too
-            self.car.draw(self._canvas, zoom, trans, angle, True)
-
+        # The road is drawn upside down straight into the flipped surface, so the frame
+        # is never flipped (gymnasium flips a copy of its surface every frame).
         flipped = _surface_view(self._flipped)
-        flipped[...] = self._canvas_pixels[::-1]  # pygame.transform.flip(surf, False, True), without a new surface
-        del flipped  # unlock: the text is blitted onto it
+        raster.draw_road(flipped, screen, self._polygon_colors(), MAX_SHAPE_DIM, self._shifts, True)
+        # pygame.draw cannot draw upside down, so the car goes onto the scratch canvas
+        # over a copy of the road around it, and that box goes back flipped.
+        road = flipped[::-1]
+        if mode == "state_pixels":
+            polygons, (rows, cols) = self._car_polygons(zoom, trans, angle)
+            self._canvas_pixels[rows, cols] = road[rows, cols]
+            for color, points in polygons:
+                pygame.draw.polygon(self._canvas, color=color, points=points)
+        else:  # rgb_array draws the skid particles too, anywhere on the window
+            rows, cols = slice(None), slice(None)
+            self._canvas_pixels[...] = road
+            self.car.draw(self._canvas, zoom, trans, angle, True)
+        road[rows, cols] = self._canvas_pixels[rows, cols]
+        del flipped, road  # unlock: the text is blitted onto the flipped surface
         self.surf = self._flipped
         self._render_indicators(WINDOW_W, WINDOW_H)
 

@@ -60,7 +60,7 @@ def _int32(value):
 
 
 @njit(cache=True, inline="always")
-def _put_pixel(pix, x, y, color, alpha, shifts):
+def _put_pixel(pix, x, y, color, alpha, shifts, flip):
     """SDL_gfx ``_putPixelAlpha`` for a 32-bit surface whose R, G, B bytes sit at ``shifts``.
 
     SDL_gfx blends each channel in unsigned 32-bit arithmetic:
@@ -73,6 +73,8 @@ def _put_pixel(pix, x, y, color, alpha, shifts):
     height, width = pix.shape
     if x < 0 or x >= width or y < 0 or y >= height:
         return
+    if flip:
+        y = height - 1 - y
     if alpha == 255:
         pix[y, x] = color
         return
@@ -87,9 +89,9 @@ def _put_pixel(pix, x, y, color, alpha, shifts):
 
 
 @njit(cache=True, inline="always")
-def _put_weighted(pix, x, y, color, weight, shifts):
+def _put_weighted(pix, x, y, color, weight, shifts, flip):
     """``pixelColorWeightNolock`` for an opaque colour: alpha = 255 * weight >> 8."""
-    _put_pixel(pix, _int16(x), _int16(y), color, (255 * weight) >> 8, shifts)
+    _put_pixel(pix, _int16(x), _int16(y), color, (255 * weight) >> 8, shifts, flip)
 
 
 @njit(cache=True, inline="always")
@@ -100,19 +102,21 @@ def _clamped(a, b, size):
 
 
 @njit(cache=True)
-def _hline(pix, x1, x2, y, color):
+def _hline(pix, x1, x2, y, color, flip):
     height, width = pix.shape
     y = _int16(y)
     lo, hi = _clamped(x1, x2, width)
     if 0 <= y < height and lo <= hi:
-        pix[y, lo : hi + 1] = color
+        pix[height - 1 - y if flip else y, lo : hi + 1] = color
 
 
 @njit(cache=True)
-def _vline(pix, x, y1, y2, color):
+def _vline(pix, x, y1, y2, color, flip):
     height, width = pix.shape
     x = _int16(x)
     lo, hi = _clamped(y1, y2, height)
+    if flip:
+        lo, hi = height - 1 - hi, height - 1 - lo
     if 0 <= x < width and lo <= hi:
         pix[lo : hi + 1, x] = color
 
@@ -137,7 +141,7 @@ def _float_to_int16(value):
 
 
 @njit(cache=True)
-def _aaline(pix, x1, y1, x2, y2, color, shifts):
+def _aaline(pix, x1, y1, x2, y2, color, shifts, flip):
     """SDL_gfx ``_aalineColor`` with ``draw_endpoint = 0`` (what aapolygon uses)."""
     height, width = pix.shape
     right, bottom = width - 1, height - 1
@@ -178,19 +182,19 @@ def _aaline(pix, x1, y1, x2, y2, color, shifts):
     dy = yy1 - yy0
     if dx == 0:
         if dy > 0:
-            _vline(pix, x1, yy0, yy0 + dy, color)
+            _vline(pix, x1, yy0, yy0 + dy, color, flip)
         else:
-            _put_pixel(pix, x1, y1, color, 255, shifts)
+            _put_pixel(pix, x1, y1, color, 255, shifts, flip)
         return
     if dy == 0:
-        _hline(pix, xx0, xx0 + dx, y1, color)
+        _hline(pix, xx0, xx0 + dx, y1, color, flip)
         return
     xdir = 1
     if dx < 0:
         xdir = -1
         dx = -dx
     erracc = 0
-    _put_pixel(pix, x1, y1, color, 255, shifts)
+    _put_pixel(pix, x1, y1, color, 255, shifts, flip)
     if dy > dx:
         erradj = (((dx << 16) // dy) << 16) & _U32
         x0pxdir = xx0 + xdir
@@ -202,8 +206,8 @@ def _aaline(pix, x1, y1, x2, y2, color, shifts):
                 x0pxdir += xdir
             yy0 += 1
             weight = (erracc >> 24) & 255
-            _put_weighted(pix, xx0, yy0, color, 255 - weight, shifts)
-            _put_weighted(pix, x0pxdir, yy0, color, weight, shifts)
+            _put_weighted(pix, xx0, yy0, color, 255 - weight, shifts, flip)
+            _put_weighted(pix, x0pxdir, yy0, color, weight, shifts, flip)
     else:
         erradj = (((dy << 16) // dx) << 16) & _U32
         y0p1 = yy0 + 1
@@ -215,17 +219,17 @@ def _aaline(pix, x1, y1, x2, y2, color, shifts):
                 y0p1 += 1
             xx0 += xdir
             weight = (erracc >> 24) & 255
-            _put_weighted(pix, xx0, yy0, color, 255 - weight, shifts)
-            _put_weighted(pix, xx0, y0p1, color, weight, shifts)
+            _put_weighted(pix, xx0, yy0, color, 255 - weight, shifts, flip)
+            _put_weighted(pix, xx0, y0p1, color, weight, shifts, flip)
 
 
 @njit(cache=True)
-def _aapolygon(pix, vx, vy, color, shifts):
+def _aapolygon(pix, vx, vy, color, shifts, flip):
     """SDL_gfx ``aapolygonColor``: each edge, then the closing one, without endpoints."""
     n = vx.shape[0]
     for i in range(1, n):
-        _aaline(pix, vx[i - 1], vy[i - 1], vx[i], vy[i], color, shifts)
-    _aaline(pix, vx[n - 1], vy[n - 1], vx[0], vy[0], color, shifts)
+        _aaline(pix, vx[i - 1], vy[i - 1], vx[i], vy[i], color, shifts, flip)
+    _aaline(pix, vx[n - 1], vy[n - 1], vx[0], vy[0], color, shifts, flip)
 
 
 @njit(cache=True, inline="always")
@@ -306,11 +310,11 @@ def _fill_spans(vx, vy, height, spans, pairs, bounds):
 
 
 @njit(cache=True)
-def _paint_spans(pix, spans, pairs, bounds, color):
+def _paint_spans(pix, spans, pairs, bounds, color, flip):
     for y in range(bounds[0], bounds[1] + 1):
         k = y - bounds[0]
         for i in range(pairs[k]):
-            _hline(pix, spans[k, 2 * i], spans[k, 2 * i + 1], y, color)
+            _hline(pix, spans[k, 2 * i], spans[k, 2 * i + 1], y, color, flip)
 
 
 @njit(cache=True)
@@ -343,25 +347,26 @@ def _truncate(points, vx, vy):
 
 
 @njit(cache=True)
-def _draw(pix, vx, vy, color, shifts, fill):
+def _draw(pix, vx, vy, color, shifts, fill, flip):
     """``gfxdraw.aapolygon`` then ``gfxdraw.filled_polygon`` of integer vertices."""
     _fill_spans(vx, vy, pix.shape[0], fill[0], fill[1], fill[2])
-    _aapolygon(pix, vx, vy, color, shifts)
-    _paint_spans(pix, fill[0], fill[1], fill[2], color)
+    _aapolygon(pix, vx, vy, color, shifts, flip)
+    _paint_spans(pix, fill[0], fill[1], fill[2], color, flip)
 
 
 @njit(cache=True)
-def draw_polygon(pix, points, color, shifts):
-    """``gfxdraw.aapolygon`` then ``gfxdraw.filled_polygon`` of float ``points`` ((n, 2)) in one colour."""
+def draw_polygon(pix, points, color, shifts, flip=False):
+    """``gfxdraw.aapolygon`` then ``gfxdraw.filled_polygon`` of float ``points`` ((n, 2)) in one colour
+    (upside down with ``flip``, as ``draw_road``)."""
     n = points.shape[0]
     vx = np.empty(n, np.int64)
     vy = np.empty(n, np.int64)
     _truncate(points, vx, vy)
-    _draw(pix, vx, vy, color, shifts, _new_fill(pix.shape[0], n))
+    _draw(pix, vx, vy, color, shifts, _new_fill(pix.shape[0], n), flip)
 
 
 @njit(cache=True)
-def draw_road(pix, polygons, colors, reach, shifts):
+def draw_road(pix, polygons, colors, reach, shifts, flip=False):
     """Draw CarRacing's ``_render_road`` polygons into ``pix`` ((H, W) uint32).
 
     Args:
@@ -370,6 +375,8 @@ def draw_road(pix, polygons, colors, reach, shifts):
             vertex lies within ``reach`` pixels of the surface (its MAX_SHAPE_DIM test).
         colors: (N,) int64 mapped pixel values.
         shifts: ``channel_shifts`` of the surface.
+        flip: draw upside down, row ``y`` into row ``H - 1 - y``: the frame
+            ``pygame.transform.flip(surface, False, True)`` would make, without the copy.
     """
     height, width = pix.shape
     n = polygons.shape[1]
@@ -383,8 +390,8 @@ def draw_road(pix, polygons, colors, reach, shifts):
         pix[:, :] = colors[0]  # the fill paints every pixel, over whatever the edges drew
     else:
         pix[:, :] = 0  # gymnasium draws on a new (black) surface
-        _aapolygon(pix, vx, vy, colors[0], shifts)
-        _paint_spans(pix, fill[0], fill[1], fill[2], colors[0])
+        _aapolygon(pix, vx, vy, colors[0], shifts, flip)
+        _paint_spans(pix, fill[0], fill[1], fill[2], colors[0], flip)
 
     for p in range(1, polygons.shape[0]):
         near = False
@@ -396,4 +403,4 @@ def draw_road(pix, polygons, colors, reach, shifts):
         if not near:
             continue
         _truncate(polygons[p], vx, vy)
-        _draw(pix, vx, vy, colors[p], shifts, fill)
+        _draw(pix, vx, vy, colors[p], shifts, fill, flip)

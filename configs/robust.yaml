@@ -8,6 +8,9 @@
 # `evaluate --ckpt_path runs/robust/checkpoints/best.ckpt --palette P --episodes 20 --seed 1000`
 # (40 episodes on normal): normal 917.8 (38/40 laps), green 918.1, purple 916.0, blue 910.7,
 # color 896.4, color3 912.1, random 872.4 (917.6 without its one road-coloured-like-grass draw).
+# Training seed 1 (2026-12-16, `--dagger.seed 1`, the same test seeds): normal 900.0 (31/40 laps),
+# green 914.1, purple 918.5, blue 912.3, color 905.4, color3 914.7, random 859.7; seeds 0 and 1
+# pooled (`python docs/results/robust/pooled.py 0 1`): normal 908.9 [886.7, 919.6], random 866.0.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

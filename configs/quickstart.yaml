@@ -4,7 +4,8 @@
 # (min 878.4, 19/20 laps) over test seeds 1000-1019; validation return 918-924 from round 1 on.
 # Again (2026-12-14, seed 0, the same fit and `evaluate --episodes 40 --seed 1000`): 877.6 +- 148.0
 # (min 260.6, 36/40 laps) over test seeds 1000-1039; validation 923-925 from round 2 on. Seed 1
-# (--dagger.seed 1): 919.5 +- 11.7 (min 888.8, 36/40 laps). Over seeds 0-1: 898.6 +- 21.0.
+# (--dagger.seed 1): 919.5 +- 11.7 (min 888.8, 36/40 laps). Seed 2 (2026-12-16): 883.6 +- 108.6
+# (min 443.9, 32/40 laps). Over seeds 0-2: 893.6 +- 22.6 (std of the three means).
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

@@ -2,44 +2,35 @@
 
     python docs/results/robust/pooled.py 0 1
 
-Each cell: the mean over every test episode of every seed with its two-level
-bootstrap 95% interval (``dagger_lightning/evaluation/intervals.py``), the seed
-means, the worst episode and the laps finished.
+The report's Table 3 (``dagger_lightning/report.py``: mean and IQM with their
+two-level bootstrap 95% intervals, episodes and laps), once for best.ckpt and once
+for last.ckpt. The seeds' test files are one JSON per palette, so each seed's run is
+read with ``report.load_run`` and given those files as its evaluation.
 """
 
+import dataclasses
 import json
 import sys
 from pathlib import Path
 
-import numpy as np
+from dagger_lightning import report
+from dagger_lightning.envs import PALETTE_NAMES
 
-from dagger_lightning.evaluation import intervals
-
-PALETTES = ["normal", "green", "purple", "blue", "color", "color3", "random"]
 HERE = Path(__file__).parent
 
 
-def episodes(seed: int, checkpoint: str, palette: str) -> list[dict] | None:
-    if seed == 0:
-        path = HERE / "A" / f"test_{checkpoint}_{palette}.json"
-    else:
-        path = HERE / f"seed{seed}" / f"eval_{checkpoint}_{palette}.json"
-    return json.loads(path.read_text())["episodes"] if path.is_file() else None
-
-
-def cell(seeds: list[int], checkpoint: str, palette: str) -> str:
-    runs = [episodes(seed, checkpoint, palette) for seed in seeds]
-    if any(run is None for run in runs):
-        return "—"
-    returns = [[e["return"] for e in run] for run in runs]
-    laps = sum(e["lap_finished"] for run in runs for e in run)
-    count = sum(len(run) for run in runs)
-    means = ", ".join(f"{np.mean(r):.0f}" for r in returns)
-    worst = min(min(r) for r in returns)
-    return f"{intervals.interval(returns)} (seed means {means}; min {worst:.0f}; {laps}/{count})"
+def seed_run(seed: int, checkpoint: str) -> report.RunData:
+    folder, prefix = (HERE / "A", "test") if seed == 0 else (HERE / f"seed{seed}", "eval")
+    palettes = {}
+    for palette in PALETTE_NAMES:
+        path = folder / f"{prefix}_{checkpoint}_{palette}.json"
+        if path.is_file():
+            palettes[palette] = json.loads(path.read_text())
+    return dataclasses.replace(report.load_run(folder), evaluation={"palettes": palettes})
 
 
 if __name__ == "__main__":
     seeds = [int(s) for s in sys.argv[1:]] or [0, 1]
     for checkpoint in ("best", "last"):
-        print(f"| {checkpoint} | " + " | ".join(cell(seeds, checkpoint, p) for p in PALETTES) + " |")
+        print(f"### {checkpoint}.ckpt, training seeds {', '.join(map(str, seeds))}\n")
+        print("\n".join(report.table_3([seed_run(seed, checkpoint) for seed in seeds])[2:]))

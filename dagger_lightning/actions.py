@@ -25,6 +25,9 @@ import numpy as np
 FACTORISED = "factorised"
 STEERING_ONLY = "steering-only"
 MODES = (FACTORISED, STEERING_ONLY)
+# How a learner's steering head becomes a command: its most likely bucket, or its
+# probabilities times the buckets' steering (continuous, between the buckets).
+STEERING_DECODES = ("argmax", "expected")
 PEDAL_COAST = 0
 # An expert gas below this counts as coasting (its traction control feathers gas);
 # an action set whose gas class is weaker uses half its gas instead, so that a

@@ -118,3 +118,20 @@ def test_palette_all_drives_every_palette_in_one_set_of_workers_with_the_same_ep
     assert shared[1]["episodes"] == fresh["episodes"]  # returns, palette and its colours (colour_gap) alike
     assert [e["palette"] for e in shared[0]["episodes"]] == ["green"] * 2
     assert [e["colour_gap"] for e in shared[0]["episodes"]] != [e["colour_gap"] for e in fresh["episodes"]]
+
+
+def test_steering_decode_overrides_the_checkpoint_and_is_recorded(tmp_path, capsys):
+    import lightning as L
+
+    from dagger_lightning.models import FeedForwardPolicy
+
+    policy = FeedForwardPolicy()  # trained with the default, expected
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, max_epochs=0)
+    trainer.strategy.connect(policy)
+    trainer.save_checkpoint(tmp_path / "ff.ckpt")
+    for decode in (None, "argmax"):
+        result = evaluate(ckpt_path=str(tmp_path / "ff.ckpt"), episodes=1, max_episode_steps=5, progress=False,
+                          steering_decode=decode)  # fmt: skip
+        assert result["steering_decode"] == (decode or "expected")
+    assert main(["--policy", "expert", "--steering_decode", "argmax", "--episodes", "1", "--no_progress"]) == 2
+    assert "--steering_decode applies to a learner's checkpoint" in capsys.readouterr().err

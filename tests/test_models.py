@@ -114,11 +114,51 @@ def test_checkpoint_reloads_identical_logits(name, tmp_path):
         ("feedforward", {"dropout": 1.5}, r"dropout must be in \[0, 1\), got 1.5"),
         ("recurrent", {"recurrent_steps": 0}, "recurrent_steps must be at least 1, got 0"),
         ("attention", {"init": "orthogonal"}, "Unknown init 'orthogonal'; valid: xavier, kaiming"),
+        ("feedforward", {"steering_decode": "mode"}, "Unknown steering_decode 'mode'; valid: argmax, expected"),
     ],
 )
 def test_bad_arguments(name, kwargs, message):
     with pytest.raises(ValueError, match=message):
         ARCHITECTURES[name](**kwargs)
+
+
+class _FixedLogits(torch.nn.Module):
+    """Stands in for a policy's forward: the same logits for every frame."""
+
+    def __init__(self, steer, pedal):
+        super().__init__()
+        self.steer, self.pedal = torch.tensor([steer]), torch.tensor([pedal])
+
+    def forward(self, frames):
+        n = len(frames)
+        return [self.steer.expand(n, -1), self.pedal.expand(n, -1)]
+
+
+@pytest.mark.parametrize("decode", ["argmax", "expected"])
+def test_steering_decode_reads_the_steering_head_as_configured(decode):
+    policy = ARCHITECTURES["feedforward"](steering_buckets=5, steering_decode=decode)  # buckets -1 .. 1 by 0.5
+    p = np.array([0.0, 0.0, 0.6, 0.4, 0.0])  # torn between straight ahead and 0.5 right
+    logits = _FixedLogits(np.log(np.maximum(p, 1e-12)).tolist(), [0.0, 3.0, 0.0])  # pedal: gas
+    policy.forward = logits.forward
+    actions = policy.act(_frames(3).numpy())
+    steer = 0.4 * 0.5 if decode == "expected" else 0.0
+    np.testing.assert_allclose(actions[:, 0], steer, atol=1e-6)
+    np.testing.assert_array_equal(actions[:, 1:], [[0.5, 0.0]] * 3)  # the pedals stay the most likely class
+
+
+def test_checkpoints_from_before_steering_decode_act_on_argmax(tmp_path):
+    import lightning as L
+
+    policy = ARCHITECTURES["feedforward"]()
+    assert policy.hparams.steering_decode == "expected"  # new policies read between the buckets
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, max_epochs=0)
+    trainer.strategy.connect(policy)
+    path = tmp_path / "old.ckpt"
+    trainer.save_checkpoint(path)
+    checkpoint = torch.load(path, weights_only=True)
+    del checkpoint["hyper_parameters"]["steering_decode"]
+    torch.save(checkpoint, path)
+    assert load_policy(path).hparams.steering_decode == "argmax"
 
 
 def test_foreign_checkpoint_is_refused(tmp_path):

@@ -10,6 +10,7 @@ model:
     steering_buckets: 20
     input_size: 48
     init: xavier
+    steering_decode: argmax  # the paper acts on the most likely bucket (the 3-seed sweep's runs did)
     lr: 0.001
     weight_decay: 0.0
 data:

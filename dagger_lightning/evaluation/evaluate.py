@@ -19,7 +19,7 @@ from typing import Any
 
 import numpy as np
 
-from dagger_lightning.actions import MODES, ActionSet
+from dagger_lightning.actions import MODES, STEERING_DECODES, ActionSet
 from dagger_lightning.dagger.rollout import available_cores, default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, check_palette
 from dagger_lightning.envs.palettes import AMBIGUOUS_GAP
@@ -74,6 +74,7 @@ def evaluate(
     attention_dir: str | None = None,
     progress: bool = True,
     env_cache: dict | None = None,
+    steering_decode: str | None = None,
 ) -> dict[str, Any]:
     """Evaluate one policy on one palette; returns the contract's JSON object.
 
@@ -81,6 +82,8 @@ def evaluate(
     dict the caller closes), the env workers are kept there and reused by the next
     call (``--palette all``: every palette in the same workers, started once; an
     episode's palette is a reset argument, so the episodes are the same).
+    ``steering_decode`` overrides the checkpoint's (``argmax`` or ``expected``), so one
+    set of weights can be measured both ways.
     """
     check_palette(palette)
     if episodes < 1:
@@ -94,6 +97,17 @@ def evaluate(
 
         learner = load_learner(ckpt_path)
         name = str(ckpt_path)
+        parts = getattr(learner, "segments", [learner])  # a forward-training run's frozen networks
+        if steering_decode is not None:
+            if steering_decode not in STEERING_DECODES:
+                raise ValueError(
+                    f"Unknown --steering_decode {steering_decode!r}; valid: {', '.join(STEERING_DECODES)}."
+                )
+            for part in parts:
+                part.hparams.steering_decode = steering_decode
+        steering_decode = parts[-1].hparams.get("steering_decode")
+    elif steering_decode is not None:
+        raise ValueError("--steering_decode applies to a learner's checkpoint; pass --ckpt_path PATH.")
     elif policy == "expert":
         name = "expert"
     elif policy == "expert-pid":
@@ -157,6 +171,7 @@ def evaluate(
         "lap_rate": stats["lap_rate"],
         "ambiguous": ambiguity(results),
         "steps_per_second": stats["steps"] / max(elapsed, 1e-9),
+        "steering_decode": steering_decode,
     }
 
 
@@ -283,6 +298,13 @@ def build_parser() -> argparse.ArgumentParser:
     )
     parser.add_argument("--gas", type=float, nargs="+", default=[0.5], help="expert-quantised only: gas level(s)")
     parser.add_argument("--brake", type=float, nargs="+", default=[0.4], help="expert-quantised only: brake level(s)")
+    parser.add_argument(
+        "--steering_decode",
+        default=None,
+        choices=STEERING_DECODES,
+        help="checkpoints only: read the steering head as its most likely bucket (argmax) or as the "
+        "probability-weighted steering (expected); default: what the checkpoint was trained with",
+    )
     parser.add_argument("--output", default=None, help="write the JSON result to this file")
     parser.add_argument(
         "--video", default=None, metavar="DIR", help="write an mp4 and a frame strip (png) per episode into DIR"
@@ -342,6 +364,7 @@ def main(argv: list[str] | None = None) -> int:
                 attention_dir=args.attention,
                 progress=not args.no_progress,
                 env_cache=env_cache,
+                steering_decode=args.steering_decode,
             )
             print(summary_line(results[palette]), flush=True)
     except (ValueError, FileNotFoundError, RuntimeError) as error:

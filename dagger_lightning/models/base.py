@@ -32,7 +32,7 @@ import torch.nn.functional as F
 from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
-from dagger_lightning.actions import FACTORISED, ActionSet
+from dagger_lightning.actions import FACTORISED, STEERING_DECODES, ActionSet
 from dagger_lightning.models.components.augment import build_augmentation
 
 FRAME_SIZE = 96  # CarRacing's observation is 96x96x3
@@ -47,6 +47,7 @@ STAGES = ("train", "val")
 # clamp those channels would hold nothing but amplified tile noise (docs/design.md:
 # clamps 0.02 / 0.1 measured, 0.1 kept normal colours drivable).
 NORMALIZATIONS = ("fixed", "frame")
+
 _FRAME_MIN_STD = 0.1
 
 
@@ -95,6 +96,12 @@ class PolicyModule(L.LightningModule):
             ``shift`` (DrQ's random shift); e.g. ``[netrand, shift]``.
         normalize: input normalisation, ``fixed`` ((x - 0.5) / 0.25) or ``frame``
             (each frame's channels standardised by their own mean and std).
+        steering_decode: how ``act`` turns the steering head into a command:
+            ``expected`` (its probabilities times the buckets' steering, so a learner
+            torn between 0 and 0.2 steers 0.1, as the expert's small corrections do)
+            or ``argmax`` (the most likely bucket; what checkpoints written before
+            this option did). Training and the labels are the same either way;
+            docs/design.md ("Steering between the buckets") has the measurements.
         channels_last: keep conv weights and inputs in channels-last memory
             format (often faster on GPUs with tensor cores; see bench/models.py
             for this machine). bf16 is the Trainer's ``--trainer.precision bf16-mixed``.
@@ -128,6 +135,7 @@ class PolicyModule(L.LightningModule):
         jitter: float = 0.0,
         augment: list[str] | None = None,
         normalize: str = "fixed",
+        steering_decode: str = "expected",
         channels_last: bool = False,
         compile: bool = False,
         ensemble: int = 1,
@@ -151,6 +159,8 @@ class PolicyModule(L.LightningModule):
             )
         if normalize not in NORMALIZATIONS:
             raise ValueError(f"Unknown normalize {normalize!r}; valid: {', '.join(NORMALIZATIONS)}.")
+        if steering_decode not in STEERING_DECODES:
+            raise ValueError(f"Unknown steering_decode {steering_decode!r}; valid: {', '.join(STEERING_DECODES)}.")
         self.augmentation = build_augmentation(augment or ())
         self.save_hyperparameters(ignore=["trunk"])  # a module is no hyperparameter: the checkpoint records it
         self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
@@ -278,8 +288,16 @@ class PolicyModule(L.LightningModule):
         """
         with evaluating(self):
             frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-            labels = torch.stack([logits.argmax(dim=1) for logits in self(frames)], dim=1)
-        return self.action_set.decode(labels.cpu().numpy())
+            return self._actions(self(frames))
+
+    def _actions(self, logits: list[torch.Tensor]) -> np.ndarray:
+        """One logit tensor per action head -> CarRacing actions, steering as ``steering_decode`` says."""
+        labels = torch.stack([head.argmax(dim=1) for head in logits], dim=1)
+        actions = self.action_set.decode(labels.cpu().numpy())
+        if self.hparams.get("steering_decode", "argmax") == "expected":
+            steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32, device=logits[0].device)
+            actions[:, 0] = (logits[0].float().softmax(dim=1) @ steering).cpu().numpy()
+        return actions
 
     @torch.no_grad()
     def act_with_doubt(self, obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -293,8 +311,7 @@ class PolicyModule(L.LightningModule):
         steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32, device=self.device)
         expected = torch.stack([m[0].softmax(dim=1) @ steering for m in members])  # [heads, B]
         doubt = expected.std(dim=0, unbiased=False).cpu().numpy()
-        labels = torch.stack([logits.argmax(dim=1) for logits in _ensemble_mean(members)], dim=1).cpu().numpy()
-        return self.action_set.decode(labels), doubt
+        return self._actions(_ensemble_mean(members)), doubt
 
     # -- training ------------------------------------------------------------------
     def augment(self, frames: torch.Tensor) -> torch.Tensor:
@@ -489,6 +506,7 @@ def policy_from_checkpoint(checkpoint: dict[str, Any], path: str | Path) -> Poli
     """``load_policy`` for a checkpoint already read by ``read_checkpoint`` (``path`` names it in errors)."""
     cls = _named_class(checkpoint["policy_class"])
     arguments = constructor_arguments(checkpoint["hyper_parameters"])
+    arguments.setdefault("steering_decode", "argmax")  # how checkpoints from before the option acted
     if "trunk" in checkpoint:
         arguments["trunk"] = _trunk(path, checkpoint["trunk"])
     policy = cls(**arguments)

@@ -25,9 +25,10 @@ import numpy as np
 FACTORISED = "factorised"
 STEERING_ONLY = "steering-only"
 MODES = (FACTORISED, STEERING_ONLY)
-# How a learner's steering head becomes a command: its most likely bucket, or its
-# probabilities times the buckets' steering (continuous, between the buckets).
-STEERING_DECODES = ("argmax", "expected")
+# How a learner's steering head becomes a command: its most likely bucket, its
+# probabilities times the buckets' steering (continuous, between the buckets), or the
+# same over the most likely bucket and its two neighbours.
+STEERING_DECODES = ("argmax", "expected", "local")
 PEDAL_COAST = 0
 # An expert gas below this counts as coasting (its traction control feathers gas);
 # an action set whose gas class is weaker uses half its gas instead, so that a

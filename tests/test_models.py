@@ -114,7 +114,7 @@ def test_checkpoint_reloads_identical_logits(name, tmp_path):
         ("feedforward", {"dropout": 1.5}, r"dropout must be in \[0, 1\), got 1.5"),
         ("recurrent", {"recurrent_steps": 0}, "recurrent_steps must be at least 1, got 0"),
         ("attention", {"init": "orthogonal"}, "Unknown init 'orthogonal'; valid: xavier, kaiming"),
-        ("feedforward", {"steering_decode": "mode"}, "Unknown steering_decode 'mode'; valid: argmax, expected"),
+        ("feedforward", {"steering_decode": "mode"}, "Unknown steering_decode 'mode'; valid: argmax, expected, local"),
     ],
 )
 def test_bad_arguments(name, kwargs, message):
@@ -134,14 +134,16 @@ class _FixedLogits(torch.nn.Module):
         return [self.steer.expand(n, -1), self.pedal.expand(n, -1)]
 
 
-@pytest.mark.parametrize("decode", ["argmax", "expected"])
-def test_steering_decode_reads_the_steering_head_as_configured(decode):
+@pytest.mark.parametrize(
+    "decode, steer",
+    [("argmax", 0.0), ("expected", 0.3 * -1.0 + 0.3 * 0.5), ("local", 0.3 * 0.5 / (0.4 + 0.3))],
+)
+def test_steering_decode_reads_the_steering_head_as_configured(decode, steer):
     policy = ARCHITECTURES["feedforward"](steering_buckets=5, steering_decode=decode)  # buckets -1 .. 1 by 0.5
-    p = np.array([0.0, 0.0, 0.6, 0.4, 0.0])  # torn between straight ahead and 0.5 right
+    p = np.array([0.3, 0.0, 0.4, 0.3, 0.0])  # most likely straight ahead, then 0.5 right, and hard left far off
     logits = _FixedLogits(np.log(np.maximum(p, 1e-12)).tolist(), [0.0, 3.0, 0.0])  # pedal: gas
     policy.forward = logits.forward
     actions = policy.act(_frames(3).numpy())
-    steer = 0.4 * 0.5 if decode == "expected" else 0.0
     np.testing.assert_allclose(actions[:, 0], steer, atol=1e-6)
     np.testing.assert_array_equal(actions[:, 1:], [[0.5, 0.0]] * 3)  # the pedals stay the most likely class
 

@@ -82,7 +82,7 @@ def evaluate(
     dict the caller closes), the env workers are kept there and reused by the next
     call (``--palette all``: every palette in the same workers, started once; an
     episode's palette is a reset argument, so the episodes are the same).
-    ``steering_decode`` overrides the checkpoint's (``argmax`` or ``expected``), so one
+    ``steering_decode`` overrides the checkpoint's (``argmax``, ``expected`` or ``local``), so one
     set of weights can be measured both ways.
     """
     check_palette(palette)
@@ -302,8 +302,9 @@ def build_parser() -> argparse.ArgumentParser:
         "--steering_decode",
         default=None,
         choices=STEERING_DECODES,
-        help="checkpoints only: read the steering head as its most likely bucket (argmax) or as the "
-        "probability-weighted steering (expected); default: what the checkpoint was trained with",
+        help="checkpoints only: read the steering head as its most likely bucket (argmax), its "
+        "probability-weighted steering (expected), or that over the most likely bucket and its "
+        "neighbours (local); default: what the checkpoint was trained with",
     )
     parser.add_argument("--output", default=None, help="write the JSON result to this file")
     parser.add_argument(

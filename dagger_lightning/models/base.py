@@ -98,9 +98,11 @@ class PolicyModule(L.LightningModule):
             (each frame's channels standardised by their own mean and std).
         steering_decode: how ``act`` turns the steering head into a command:
             ``expected`` (its probabilities times the buckets' steering, so a learner
-            torn between 0 and 0.2 steers 0.1, as the expert's small corrections do)
-            or ``argmax`` (the most likely bucket; what checkpoints written before
-            this option did). Training and the labels are the same either way;
+            torn between 0 and 0.2 steers 0.1, as the expert's small corrections do),
+            ``local`` (the same over the most likely bucket and its two neighbours
+            only, so an unsure head's far buckets do not pull the command toward
+            straight ahead) or ``argmax`` (the most likely bucket; what checkpoints
+            written before this option did). Training and the labels are the same either way;
             docs/design.md ("Steering between the buckets") has the measurements.
         channels_last: keep conv weights and inputs in channels-last memory
             format (often faster on GPUs with tensor cores; see bench/models.py
@@ -294,9 +296,16 @@ class PolicyModule(L.LightningModule):
         """One logit tensor per action head -> CarRacing actions, steering as ``steering_decode`` says."""
         labels = torch.stack([head.argmax(dim=1) for head in logits], dim=1)
         actions = self.action_set.decode(labels.cpu().numpy())
-        if self.hparams.get("steering_decode", "argmax") == "expected":
+        decode = self.hparams.get("steering_decode", "argmax")
+        if decode != "argmax":
             steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32, device=logits[0].device)
-            actions[:, 0] = (logits[0].float().softmax(dim=1) @ steering).cpu().numpy()
+            probabilities = logits[0].float().softmax(dim=1)
+            if decode == "local":  # the most likely bucket and its two neighbours only
+                buckets = torch.arange(len(steering), device=steering.device)
+                near = (buckets[None, :] - labels[:, :1].to(steering.device)).abs() <= 1
+                probabilities = probabilities * near
+                probabilities = probabilities / probabilities.sum(dim=1, keepdim=True)
+            actions[:, 0] = (probabilities @ steering).cpu().numpy()
         return actions
 
     @torch.no_grad()

@@ -1,6 +1,7 @@
-"""The robust recipe pooled over training seeds, from the committed test files (seed 0 = run A).
+"""The robust recipe pooled over training seeds, from the committed test files.
 
-    python docs/results/robust/pooled.py 0 1
+    python docs/results/robust/pooled.py 0 1                  # argmax steering: seed 0 = run A, seed 1
+    python docs/results/robust/pooled.py --decode expected 0  # steering_decode expected (the default since)
 
 The report's Table 3 (``dagger_lightning/report.py``: mean and IQM with their
 two-level bootstrap 95% intervals, episodes and laps), once for best.ckpt and once
@@ -8,9 +9,9 @@ for last.ckpt. The seeds' test files are one JSON per palette, so each seed's ru
 read with ``report.load_run`` and given those files as its evaluation.
 """
 
+import argparse
 import dataclasses
 import json
-import sys
 from pathlib import Path
 
 from dagger_lightning import report
@@ -19,8 +20,15 @@ from dagger_lightning.envs import PALETTE_NAMES
 HERE = Path(__file__).parent
 
 
-def seed_run(seed: int, checkpoint: str) -> report.RunData:
-    folder, prefix = (HERE / "A", "test") if seed == 0 else (HERE / f"seed{seed}", "eval")
+def seed_folder(seed: int, decode: str) -> tuple[Path, str]:
+    """(folder, file prefix) of a training seed's run under the steering decode it trained with."""
+    if decode == "expected":
+        return HERE / "expected" / f"seed{seed}", "eval"
+    return (HERE / "A", "test") if seed == 0 else (HERE / f"seed{seed}", "eval")
+
+
+def seed_run(seed: int, checkpoint: str, decode: str = "argmax") -> report.RunData:
+    folder, prefix = seed_folder(seed, decode)
     palettes = {}
     for palette in PALETTE_NAMES:
         path = folder / f"{prefix}_{checkpoint}_{palette}.json"
@@ -30,7 +38,11 @@ def seed_run(seed: int, checkpoint: str) -> report.RunData:
 
 
 if __name__ == "__main__":
-    seeds = [int(s) for s in sys.argv[1:]] or [0, 1]
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("seeds", type=int, nargs="*", default=[0, 1])
+    parser.add_argument("--decode", choices=("argmax", "expected"), default="argmax",
+                        help="the runs trained with this steering decode")  # fmt: skip
+    args = parser.parse_args()
     for checkpoint in ("best", "last"):
-        print(f"### {checkpoint}.ckpt, training seeds {', '.join(map(str, seeds))}\n")
-        print("\n".join(report.table_3([seed_run(seed, checkpoint) for seed in seeds])[2:]))
+        print(f"### {checkpoint}.ckpt, training seeds {', '.join(map(str, args.seeds))} ({args.decode} steering)\n")
+        print("\n".join(report.table_3([seed_run(seed, checkpoint, args.decode) for seed in args.seeds])[2:]))

@@ -6,6 +6,8 @@
 # (min 260.6, 36/40 laps) over test seeds 1000-1039; validation 923-925 from round 2 on. Seed 1
 # (--dagger.seed 1): 919.5 +- 11.7 (min 888.8, 36/40 laps). Seed 2 (2026-12-16): 883.6 +- 108.6
 # (min 443.9, 32/40 laps). Over seeds 0-2: 893.6 +- 22.6 (std of the three means).
+# All of these read steering as argmax; the default since 2026-12-16 is steering_decode: expected,
+# not yet re-measured here (seed 2's weights read that way: docs/design.md, dev seeds 880.6 -> 894.9).
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

@@ -11,6 +11,9 @@
 # Training seed 1 (2026-12-16, `--dagger.seed 1`, the same test seeds): normal 900.0 (31/40 laps),
 # green 914.1, purple 918.5, blue 912.3, color 905.4, color3 914.7, random 859.7; seeds 0 and 1
 # pooled (`python docs/results/robust/pooled.py 0 1`): normal 908.9 [886.7, 919.6], random 866.0.
+# The figures above read steering as argmax. With the default since, steering_decode: expected
+# (2026-12-16, seed 0, the same commands): normal 921.1 +- 9.9 (min 887.9, 38/40 laps), random
+# 837.6 +- 214.3 (14/20 laps; 880.8 without its one ambiguous draw); docs/results/robust.md.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

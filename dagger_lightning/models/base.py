@@ -47,7 +47,6 @@ STAGES = ("train", "val")
 # clamp those channels would hold nothing but amplified tile noise (docs/design.md:
 # clamps 0.02 / 0.1 measured, 0.1 kept normal colours drivable).
 NORMALIZATIONS = ("fixed", "frame")
-
 _FRAME_MIN_STD = 0.1
 
 
@@ -166,6 +165,9 @@ class PolicyModule(L.LightningModule):
         self.augmentation = build_augmentation(augment or ())
         self.save_hyperparameters(ignore=["trunk"])  # a module is no hyperparameter: the checkpoint records it
         self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
+        # Each bucket's steering, on the model's device: built once, not per rollout step.
+        steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32)
+        self.register_buffer("steering_values", steering, persistent=False)
         if trunk is not None:
             if type(self) is not PolicyModule:
                 raise ValueError(f"{type(self).__name__} builds its own trunk; pass trunk to PolicyModule itself.")
@@ -298,14 +300,12 @@ class PolicyModule(L.LightningModule):
         actions = self.action_set.decode(labels.cpu().numpy())
         decode = self.hparams.get("steering_decode", "argmax")
         if decode != "argmax":
-            steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32, device=logits[0].device)
             probabilities = logits[0].float().softmax(dim=1)
             if decode == "local":  # the most likely bucket and its two neighbours only
-                buckets = torch.arange(len(steering), device=steering.device)
-                near = (buckets[None, :] - labels[:, :1].to(steering.device)).abs() <= 1
-                probabilities = probabilities * near
+                buckets = torch.arange(probabilities.shape[1], device=probabilities.device)
+                probabilities = probabilities * ((buckets[None, :] - labels[:, :1]).abs() <= 1)
                 probabilities = probabilities / probabilities.sum(dim=1, keepdim=True)
-            actions[:, 0] = (probabilities @ steering).cpu().numpy()
+            actions[:, 0] = (probabilities @ self.steering_values.float()).cpu().numpy()
         return actions
 
     @torch.no_grad()
@@ -317,8 +317,7 @@ class PolicyModule(L.LightningModule):
             raise ValueError("act_with_doubt needs an ensemble; build the policy with ensemble >= 2.")
         with evaluating(self):
             members = self.member_logits(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))
-        steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32, device=self.device)
-        expected = torch.stack([m[0].softmax(dim=1) @ steering for m in members])  # [heads, B]
+        expected = torch.stack([m[0].softmax(dim=1) @ self.steering_values for m in members])  # [heads, B]
         doubt = expected.std(dim=0, unbiased=False).cpu().numpy()
         return self._actions(_ensemble_mean(members)), doubt
 

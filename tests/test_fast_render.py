@@ -76,5 +76,7 @@ def test_car_polygons_are_gymnasiums(monkeypatch):
         car_racing.car.draw(None, zoom, translation, angle, False)
         expected = [(color, [tuple(p) for p in points]) for color, points in calls]
         assert len(expected) >= 8  # four wheels and four hull parts, at least
-        polygons, _ = car_racing._car_polygons(zoom, translation, angle)
-        assert [(list(color), [tuple(p) for p in points]) for color, points in polygons] == expected, f"step {step}"
+        colors, points, ends = car_racing._car_polygons(zoom, translation, angle)
+        split = np.split(points, ends[:-1])
+        polygons = [(list(color), [tuple(p) for p in part.tolist()]) for color, part in zip(colors, split)]
+        assert polygons == expected, f"step {step}"

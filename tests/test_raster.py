@@ -96,3 +96,36 @@ def test_unsupported_surfaces_are_refused():
     assert raster.supports_surface(pygame.Surface((8, 8)))
     assert not raster.supports_surface(pygame.Surface((8, 8), pygame.SRCALPHA))
     assert not raster.supports_surface(pygame.Surface((8, 8), 0, 24))
+
+
+def _random_polygon(rng):
+    """Four to eight vertices: anywhere around the surface, small (car-sized), or on integer pixels."""
+    n = int(rng.choice([4, 5, 6, 8]))
+    kind = rng.integers(3)
+    if kind == 0:
+        return rng.uniform([-40, -40], [WIDTH + 40, HEIGHT + 40], size=(n, 2))
+    if kind == 1:
+        return rng.uniform([0, 0], [WIDTH, HEIGHT]) + rng.uniform(-6, 6, size=(n, 2))
+    return rng.integers([-10, -10], [WIDTH + 10, HEIGHT + 10], size=(n, 2)).astype(np.float64)
+
+
+@pytest.mark.parametrize("flip", [False, True])
+def test_filled_polygons_match_pygame_draw(flip):
+    """``fill_polygons`` writes pygame.draw.polygon's pixels (its float32 parity-rounded crossings,
+    horizontal edges, one-row polygons, clipping), upside down with ``flip``, polygons in order."""
+    rng = np.random.default_rng(7 + flip)
+    for _ in range(60):
+        polygons = [_random_polygon(rng) for _ in range(int(rng.integers(1, 12)))]
+        if rng.random() < 0.2:  # a polygon one pixel high
+            polygons.append(np.array([(5.5, 30.2), (80.9, 30.7), (40.0, 30.1), (10.0, 30.9)]))
+        colors = [tuple(int(c) for c in rng.integers(0, 256, size=3)) for _ in polygons]
+        reference = _noise_surface(rng)
+        start = pygame.surfarray.array2d(reference).T  # (H, W) copy of the noise
+        for color, points in zip(colors, polygons):
+            pygame.draw.polygon(reference, color, points.tolist())
+        mapped = np.array([reference.map_rgb(color) for color in colors], dtype=np.int64)
+        points, ends = np.concatenate(polygons), np.cumsum([len(p) for p in polygons])
+        # flip: drawn upside down into the upside-down start, it must come out upright once flipped back
+        canvas = start[::-1].copy() if flip else start
+        raster.fill_polygons(canvas, points, ends, mapped, flip)
+        np.testing.assert_array_equal(canvas[::-1] if flip else canvas, pygame.surfarray.array2d(reference).T)

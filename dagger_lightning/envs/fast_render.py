@@ -3,16 +3,16 @@
 gymnasium's ``_render`` rotates ~730 polygons one vertex at a time in Python,
 hands the visible ones to two gfxdraw calls each, builds a new 1000x800 surface,
 a flipped copy of it and a font every frame. Here the track's polygons are
-stacked once per track and transformed with numpy in one go, a compiled
+stacked once per track and transformed in one compiled pass, a compiled
 rasteriser (``raster.py``: SDL_gfx's own integer algorithms) culls and draws all
 of them in one call, upside down, straight into a surface that lives as long as
 the env, so no frame is ever flipped; the font, the reward text and the
-scaled-down surface are reused. The car's vertices are transformed in one numpy
-pass and handed to the same ``pygame.draw.polygon`` calls, on a scratch canvas
-holding a copy of the road around the car, whose box is then copied back
-flipped. The indicators, the text and the final smoothscale are gymnasium's and
-pygame's own calls, so frames are bit-identical (``tests/test_fast_render.py``
-checks whole episodes).
+scaled-down surface are reused. The car's vertices and the indicators' bars are
+computed as ``Car.draw`` and ``_render_indicators`` compute them, and filled by
+``raster.fill_polygons`` (``pygame.draw.polygon``'s own fill rule) in one call
+each, the car upside down too. The text and the final smoothscale are pygame's
+own calls, so frames are bit-identical (``tests/test_fast_render.py`` checks
+whole episodes).
 
 Exactness traps (docs/design.md): pygame's ``rotate_rad`` reduces the angle with
 ``fmod(2 pi)`` and snaps angles within 1e-6 of a multiple of 90 degrees to exact
@@ -26,6 +26,7 @@ No library draws CarRacing faster with identical output, hence this module.
 from __future__ import annotations
 
 import math
+import sys
 import warnings
 
 import numpy as np
@@ -50,9 +51,6 @@ from dagger_lightning.envs import raster
 
 # pygame-ce's VECTOR_EPSILON: angles this close to k * 90 degrees rotate exactly.
 _PYGAME_VECTOR_EPSILON = 1e-6
-# Pixels around the car's points that pygame.draw.polygon may touch (it truncates or
-# rounds the float points, and outlines the filled shape): 2 is more than enough.
-_CAR_BOX_MARGIN = 2
 _TWO_PI = 2.0 * math.pi
 _HALF_PI = math.pi / 2.0
 
@@ -71,15 +69,12 @@ def _rotation(angle: float) -> tuple[float, float, int | None]:
     return math.cos(angle), math.sin(angle), None
 
 
-def transform(points: np.ndarray, angle: float, zoom: float, translation) -> np.ndarray:
-    """Rotate by ``angle``, scale by ``zoom`` and translate, exactly as gymnasium does per vertex."""
-    x, y = points[..., 0], points[..., 1]
+def _transform_into(points: np.ndarray, angle: float, zoom: float, translation, out: np.ndarray) -> None:
+    """Rotate (n, 2) ``points`` by ``angle``, scale by ``zoom`` and translate into ``out``, exactly as
+    gymnasium does per vertex (``Vector2.rotate_rad``, then ``c * zoom + translation``)."""
     cos, sin, quarter = _rotation(angle)
-    if quarter is None:
-        rx, ry = cos * x - sin * y, sin * x + cos * y
-    else:
-        rx, ry = ((x, y), (-y, x), (-x, -y), (y, -x))[quarter]
-    return np.stack([rx * zoom + translation[0], ry * zoom + translation[1]], axis=-1)
+    quarter = -1 if quarter is None else quarter
+    raster.transform_points(points, cos, sin, quarter, zoom, translation[0], translation[1], out)
 
 
 def _grass_polygons() -> np.ndarray:
@@ -125,15 +120,6 @@ def _wheel_stripe(phase: float) -> np.ndarray | None:
     return np.array(white, dtype=np.float32)
 
 
-def _box(points: np.ndarray) -> tuple[slice, slice]:
-    """(rows, columns) of the window that hold every pixel polygons through ``points`` ((n, 2)) can draw."""
-    (x0, y0), (x1, y1) = np.floor(points.min(axis=0)).tolist(), np.ceil(points.max(axis=0)).tolist()
-    m = _CAR_BOX_MARGIN
-    rows = slice(max(0, int(y0) - m), max(0, min(WINDOW_H, int(y1) + m + 1)))
-    cols = slice(max(0, int(x0) - m), max(0, min(WINDOW_W, int(x1) + m + 1)))
-    return rows, cols
-
-
 def _surface_view(surface: pygame.Surface) -> np.ndarray:
     """(H, W) uint32 view of a surface's pixels; the surface stays locked while it lives."""
     return pygame.surfarray.pixels2d(surface).T
@@ -150,7 +136,10 @@ class FastRenderMixin:
     _flipped: pygame.Surface | None = None
     _scaled: dict | None = None
     _shifts: np.ndarray | None = None  # None: the surface is not one raster draws on
+    _rgb_bytes: np.ndarray | None = None
     _color_cache: dict | None = None
+    _draw_colors: dict | None = None
+    _screen: np.ndarray | None = None  # the polygons' screen coordinates, rewritten every frame
     _car_parts: tuple | None = None  # (car, [(body, [float32 vertices per fixture]) per drawn body])
     _font = None
     _text_cache: tuple[str, pygame.Surface] | None = None
@@ -167,6 +156,7 @@ class FastRenderMixin:
             tile.color = rows.get(id(tile.color), tile.color)
         road = np.array([poly for poly, _ in self.road_poly], dtype=np.float64).reshape(-1, 4, 2)
         self._polygons = np.concatenate([_BACKGROUND_AND_GRASS, road])
+        self._screen = np.empty_like(self._polygons)
         self._linked_road_poly = self.road_poly  # held, so a new track's list is never mistaken for it
 
     def _mapped(self, color) -> int:
@@ -187,13 +177,12 @@ class FastRenderMixin:
         head[0] = self._mapped(self.bg_color)
         return np.concatenate([head, road])
 
-    def _car_polygons(self, zoom: float, translation, angle: float) -> tuple[list[tuple[list[int], list]], tuple]:
+    def _car_polygons(self, zoom: float, translation, angle: float) -> tuple[list, np.ndarray, np.ndarray]:
         """``Car.draw``'s polygons without particles (the ``state_pixels`` case), in its order:
-        (colour, screen points) each, the vertices transformed in one go; and the
-        (rows, columns) box of the window they can draw on.
+        the RGB colour of each, their (n, 2) float64 screen points, and each polygon's end in them.
 
-        Box2D's ``transform * v`` is float32 arithmetic (``b2Mul``), reproduced here
-        with float32 numpy; the rotation, zoom and translation are ``transform``'s.
+        Box2D's ``transform * v`` is float32 arithmetic (``b2Mul``), reproduced in float32
+        (``raster.car_world_points``); the rotation, zoom and translation are ``transform``'s.
         The points are the same floats ``Car.draw`` hands ``pygame.draw.polygon``
         (``tests/test_fast_render.py`` compares every call).
         """
@@ -204,30 +193,74 @@ class FastRenderMixin:
                 for body in car.drawlist
             ]
             self._car_parts = (car, parts)
-        frames, shapes, colors = [], [], []
-        for obj, fixtures in self._car_parts[1]:
+        frames, shapes, frame_of, colors = [], [], [], []
+        for index, (obj, fixtures) in enumerate(self._car_parts[1]):
             frame = obj.transform  # a body's fixtures share it; Car.draw reads it once per fixture
             rotation, position = frame.q, frame.position
-            b2 = (rotation.c, rotation.s, position[0], position[1])
+            frames.append((rotation.c, rotation.s, position[0], position[1]))
             color = [int(c * 255) for c in obj.color]
             stripe = _wheel_stripe(obj.phase) if "phase" in obj.__dict__ else None
             for vertices in fixtures:  # Car.draw: each fixture, then the wheel's white stripe, if seen
-                frames.append(b2)
                 shapes.append(vertices)
+                frame_of.append(index)
                 colors.append(color)
                 if stripe is not None:
-                    frames.append(b2)
                     shapes.append(stripe)
+                    frame_of.append(index)
                     colors.append(WHEEL_WHITE)
-        frames = np.array(frames, dtype=np.float32)
-        counts = [len(v) for v in shapes]
         local = np.concatenate(shapes)
-        c, s, px, py = (np.repeat(frames[:, i], counts) for i in range(4))
-        world = np.stack([(c * local[:, 0] - s * local[:, 1]) + px, (s * local[:, 0] + c * local[:, 1]) + py], axis=-1)
-        screen = transform(world.astype(np.float64), angle, zoom, translation)
-        points, ends = screen.tolist(), np.cumsum(counts).tolist()
-        polygons = [(color, points[end - count : end]) for color, count, end in zip(colors, counts, ends)]
-        return polygons, _box(screen)
+        ends = np.cumsum([len(v) for v in shapes])
+        world = np.empty((len(local), 2))
+        raster.car_world_points(local, ends, np.array(frame_of), np.array(frames, dtype=np.float32), world)
+        screen = np.empty_like(world)
+        _transform_into(world, angle, zoom, translation, screen)
+        return colors, screen, ends
+
+    def _indicator_polygons(self) -> tuple[list, np.ndarray, np.ndarray]:
+        """``_render_indicators``' polygons (colour, points, ends as ``_car_polygons``), the same floats."""
+        W, H = WINDOW_W, WINDOW_H  # gymnasium passes these to _render_indicators(W, H)
+        s, h = W / 40.0, H / 40.0
+        car = self.car
+        true_speed = np.sqrt(np.square(car.hull.linearVelocity[0]) + np.square(car.hull.linearVelocity[1]))
+        wheels = car.wheels
+        shown = [
+            (true_speed, "vertical", 5, 0.02 * true_speed, (255, 255, 255)),
+            (wheels[0].omega, "vertical", 7, 0.01 * wheels[0].omega, (0, 0, 255)),
+            (wheels[1].omega, "vertical", 8, 0.01 * wheels[1].omega, (0, 0, 255)),
+            (wheels[2].omega, "vertical", 9, 0.01 * wheels[2].omega, (51, 0, 255)),
+            (wheels[3].omega, "vertical", 10, 0.01 * wheels[3].omega, (51, 0, 255)),
+            (wheels[0].joint.angle, "horizontal", 20, -10.0 * wheels[0].joint.angle, (0, 255, 0)),
+            (car.hull.angularVelocity, "horizontal", 30, -0.8 * car.hull.angularVelocity, (255, 0, 0)),
+        ]
+        colors, points = [(0, 0, 0)], [(W, H), (W, H - 5 * h), (0, H - 5 * h), (0, H)]
+        for value, kind, place, val, color in shown:
+            if abs(value) > 1e-4:  # render_if_min
+                colors.append(color)
+                if kind == "vertical":
+                    top = H - (h + h * val)
+                    points += [(place * s, top), ((place + 1) * s, top)]
+                    points += [((place + 1) * s, H - h), ((place + 0) * s, H - h)]
+                else:
+                    points += [
+                        ((place + 0) * s, H - 4 * h),
+                        ((place + val) * s, H - 4 * h),
+                        ((place + val) * s, H - 2 * h),
+                        ((place + 0) * s, H - 2 * h),
+                    ]
+        return colors, np.array(points, dtype=np.float64), np.arange(4, 4 * len(colors) + 1, 4)
+
+    def _draw_polygons(self, pixels: np.ndarray, polygons: tuple, flip: bool) -> None:
+        """``pygame.draw.polygon`` of each of ``polygons`` (as ``_car_polygons`` gives them) into ``pixels``."""
+        colors, points, ends = polygons
+        mapped = np.array([self._mapped_rgb(color) for color in colors], dtype=np.int64)
+        raster.fill_polygons(pixels, points, ends, mapped, flip)
+
+    def _mapped_rgb(self, color) -> int:
+        """The pixel value ``pygame.draw`` writes for an RGB ``color`` on this renderer's surfaces."""
+        key = tuple(color)
+        if key not in self._draw_colors:
+            self._draw_colors[key] = self._canvas.map_rgb(key)
+        return self._draw_colors[key]
 
     def _setup_surfaces(self) -> None:
         self._canvas = pygame.Surface((WINDOW_W, WINDOW_H))  # gymnasium's call: the same pixel format
@@ -243,7 +276,10 @@ class FastRenderMixin:
         self._flipped = pygame.Surface((WINDOW_W, WINDOW_H), 0, self._canvas)
         self._scaled = {}
         self._shifts = raster.channel_shifts(self._canvas)
+        # Where each channel's byte sits in a pixel's four, on this machine's byte order.
+        self._rgb_bytes = self._shifts // 8 if sys.byteorder == "little" else 3 - self._shifts // 8
         self._color_cache = {}
+        self._draw_colors = {}
 
     def _fast_render(self, mode: str):
         """``_render`` for the ``state_pixels`` and ``rgb_array`` modes."""
@@ -266,27 +302,23 @@ class FastRenderMixin:
         trans = pygame.math.Vector2((scroll_x, scroll_y)).rotate_rad(angle)
         trans = (WINDOW_W / 2 + trans[0], WINDOW_H / 4 + trans[1])
 
-        screen = transform(self._polygons, angle, zoom, trans)
-        # The road is drawn upside down straight into the flipped surface, so the frame
-        # is never flipped (gymnasium flips a copy of its surface every frame).
+        screen = self._screen
+        _transform_into(self._polygons.reshape(-1, 2), angle, zoom, trans, screen.reshape(-1, 2))
+        # The road and the car are drawn upside down straight into the flipped surface, so
+        # the frame is never flipped (gymnasium flips a copy of its surface every frame).
         flipped = _surface_view(self._flipped)
         raster.draw_road(flipped, screen, self._polygon_colors(), MAX_SHAPE_DIM, self._shifts, True)
-        # pygame.draw cannot draw upside down, so the car goes onto the scratch canvas
-        # over a copy of the road around it, and that box goes back flipped.
-        road = flipped[::-1]
         if mode == "state_pixels":
-            polygons, (rows, cols) = self._car_polygons(zoom, trans, angle)
-            self._canvas_pixels[rows, cols] = road[rows, cols]
-            for color, points in polygons:
-                pygame.draw.polygon(self._canvas, color=color, points=points)
-        else:  # rgb_array draws the skid particles too, anywhere on the window
-            rows, cols = slice(None), slice(None)
+            self._draw_polygons(flipped, self._car_polygons(zoom, trans, angle), flip=True)
+        else:  # rgb_array draws the skid particles too, with pygame, on the scratch canvas
+            road = flipped[::-1]
             self._canvas_pixels[...] = road
             self.car.draw(self._canvas, zoom, trans, angle, True)
-        road[rows, cols] = self._canvas_pixels[rows, cols]
-        del flipped, road  # unlock: the text is blitted onto the flipped surface
+            road[...] = self._canvas_pixels
+            del road
+        self._draw_polygons(flipped, self._indicator_polygons(), flip=False)  # drawn on the flipped frame
+        del flipped  # unlock: the text is blitted onto the flipped surface
         self.surf = self._flipped
-        self._render_indicators(WINDOW_W, WINDOW_H)
 
         if self._font is None:
             self._font = pygame.font.Font(pygame.font.get_default_font(), 42)
@@ -302,4 +334,5 @@ class FastRenderMixin:
         if size not in self._scaled:
             self._scaled[size] = pygame.Surface(size, 0, self._flipped)
         scaled = pygame.transform.smoothscale(self.surf, size, self._scaled[size])
-        return np.transpose(np.array(pygame.surfarray.pixels3d(scaled)), axes=(1, 0, 2))
+        pixels = _surface_view(scaled).view(np.uint8).reshape(size[1], size[0], 4)
+        return pixels[..., self._rgb_bytes]  # (H, W, RGB), copied

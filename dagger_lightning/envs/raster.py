@@ -24,6 +24,8 @@ made rendering slow.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -404,3 +406,119 @@ def draw_road(pix, polygons, colors, reach, shifts, flip=False):
             continue
         _truncate(polygons[p], vx, vy)
         _draw(pix, vx, vy, colors[p], shifts, fill, flip)
+
+
+@njit(cache=True)
+def transform_points(points, cos, sin, quarter, zoom, tx, ty, out):
+    """``fast_render.transform`` of (n, 2) float64 ``points`` into ``out``, without numpy's temporaries.
+
+    ``quarter`` is ``_rotation``'s exact 90-degree case (0-3), or -1 to rotate by
+    ``cos`` and ``sin``; the arithmetic is the same float64 operations in the same order.
+    """
+    for i in range(points.shape[0]):
+        x, y = points[i, 0], points[i, 1]
+        if quarter < 0:
+            rx, ry = cos * x - sin * y, sin * x + cos * y
+        elif quarter == 0:
+            rx, ry = x, y
+        elif quarter == 1:
+            rx, ry = -y, x
+        elif quarter == 2:
+            rx, ry = -x, -y
+        else:
+            rx, ry = y, -x
+        out[i, 0] = rx * zoom + tx
+        out[i, 1] = ry * zoom + ty
+
+
+@njit(cache=True)
+def car_world_points(local, ends, frame_of, frames, out):
+    """Box2D's ``transform * v`` (``b2Mul``, float32) of each polygon's local vertices into ``out`` (float64).
+
+    Polygon ``k`` owns ``local[ends[k-1]:ends[k]]`` and body frame ``frames[frame_of[k]]``
+    = (cos, sin, x, y), all float32 as Box2D stores them.
+    """
+    start = 0
+    for k in range(ends.shape[0]):
+        c, s, px, py = frames[frame_of[k], 0], frames[frame_of[k], 1], frames[frame_of[k], 2], frames[frame_of[k], 3]
+        for i in range(start, ends[k]):
+            lx, ly = local[i, 0], local[i, 1]
+            out[i, 0] = np.float64((c * lx - s * ly) + px)
+            out[i, 1] = np.float64((s * lx + c * ly) + py)
+        start = ends[k]
+
+
+@njit(cache=True, inline="always")
+def _row(height, y, flip):
+    return height - 1 - y if flip else y
+
+
+@njit(cache=True)
+def _span(pix, x1, x2, y, color, flip):
+    """pygame.draw's clipped horizontal line from x1 to x2 (either order) on row y."""
+    height, width = pix.shape
+    lo, hi = max(min(x1, x2), 0), min(max(x1, x2), width - 1)
+    if 0 <= y < height and lo <= hi:
+        pix[_row(height, y, flip), lo : hi + 1] = color
+
+
+@njit(cache=True)
+def _fillpoly(pix, vx, vy, color, flip, crossings):
+    """pygame-ce's ``draw_fillpoly`` (``pygame.draw.polygon`` with width 0, four or more vertices).
+
+    Its one surprising line: each row's crossing is a float32 quotient, floored when an
+    even number of (vertex-order) edges crossed the row before it and ceiled otherwise.
+    """
+    n = vx.shape[0]
+    miny, maxy = vy.min(), vy.max()
+    if miny == maxy:
+        _span(pix, vx.min(), vx.max(), miny, color, flip)
+        return
+    height = pix.shape[0]
+    for y in range(max(miny, 0), min(maxy, height - 1) + 1):  # rows off the surface draw nothing
+        count = 0
+        for i in range(n):
+            j = i - 1 if i else n - 1
+            y1, y2, x1, x2 = vy[j], vy[i], vx[j], vx[i]
+            if y1 > y2:
+                y1, y2, x1, x2 = y2, y1, x2, x1
+            elif y1 == y2:
+                continue
+            if (y1 <= y < y2) or (y == maxy and y2 == maxy):
+                quotient = np.float32(_int32((y - y1) * (x2 - x1))) / np.float32(y2 - y1)
+                crossing = math.floor(quotient) if count % 2 == 0 else math.ceil(quotient)
+                k = count  # insertion sort: the crossings in increasing x
+                while k > 0 and crossings[k - 1] > crossing + x1:
+                    crossings[k] = crossings[k - 1]
+                    k -= 1
+                crossings[k] = crossing + x1
+                count += 1
+        for i in range(0, count - 1, 2):
+            _span(pix, crossings[i], crossings[i + 1], y, color, flip)
+    for i in range(n):  # horizontal edges strictly inside the polygon's rows
+        j = i - 1 if i else n - 1
+        if miny < vy[i] < maxy and vy[j] == vy[i]:
+            _span(pix, vx[i], vx[j], vy[i], color, flip)
+
+
+@njit(cache=True)
+def fill_polygons(pix, points, ends, colors, flip=False):
+    """``pygame.draw.polygon(surface, colour, points)`` for each polygon, in order.
+
+    Polygon ``k`` is ``points[ends[k-1]:ends[k]]`` (float64 screen coordinates, at least
+    four vertices: pygame draws triangles with another routine), in mapped colour
+    ``colors[k]``; vertices are truncated toward zero, as pygame's conversion does.
+    ``flip`` draws upside down, as ``draw_road``. ``tests/test_raster.py`` compares
+    random polygons with pygame pixel for pixel.
+    """
+    start = 0
+    crossings = np.empty(points.shape[0] + 1, np.int64)
+    for k in range(ends.shape[0]):
+        end = ends[k]
+        vx = np.empty(end - start, np.int64)
+        vy = np.empty(end - start, np.int64)
+        for i in range(start, end):
+            vx[i - start] = np.int64(points[i, 0])
+            vy[i - start] = np.int64(points[i, 1])
+        _fillpoly(pix, vx, vy, colors[k], flip, crossings)
+        start = end

@@ -1,7 +1,7 @@
 """`make bench`: every figure in one table from one run.
 
 Env steps/s gymnasium vs ours and the ratio, expert us per action, rollout
-steps/s per architecture at num_envs 1 and 2, training samples/s per
+steps/s per architecture at 1, 2 and 4 envs (bench/rollouts.py), training samples/s per
 architecture (fp32, channels-last, bf16 autocast; `--compile` adds
 torch.compile), with `--quickstart` the README main job's wall time (~15 min), and with
 `--race` the same-budget race against the imitation library (bench/race.py, ~2 min).
@@ -34,8 +34,11 @@ def main() -> None:
     parser.add_argument("--repeats", type=int, default=20, help="training steps timed per figure")
     args = parser.parse_args()
     rows = envs.measure()
-    for name, (one, two) in rollouts.measure().items():
-        rows.append((f"rollout steps/s {name}, num_envs 1 / 2", f"{one:.0f} / {two:.0f} ({two / one:.2f}x)"))
+    for name, speeds in rollouts.measure().items():
+        cells = " / ".join(f"{speeds[label]:.0f}" for label, *_ in rollouts.SETUPS)
+        scaling = speeds["2 envs, 2 groups"] / speeds["1 env"]
+        labels = " / ".join(label for label, *_ in rollouts.SETUPS)
+        rows.append((f"rollout steps/s {name}, {labels}", f"{cells} (1 -> 2 envs {scaling:.2f}x)"))
     models.quiet()
     variants = models.VARIANTS + (("compile",) if args.compile else ())
     for name, speeds in models.measure_variants(args.repeats, variants).items():

@@ -86,10 +86,13 @@ class ActionSet:
         """The brake of each brake class, ascending."""
         return _levels(self.brake)
 
-    @property
+    @cached_property
     def steering_values(self) -> np.ndarray:
-        """(K,) the steering command of each bucket."""
-        return np.linspace(-self.steer_limit, self.steer_limit, self.steering_buckets)
+        """(K,) the steering command of each bucket (read-only, computed once: encode and decode
+        read it every rollout step)."""
+        values = np.linspace(-self.steer_limit, self.steer_limit, self.steering_buckets)
+        values.flags.writeable = False
+        return values
 
     @property
     def head_sizes(self) -> tuple[int, ...]:

@@ -42,7 +42,8 @@ def test_sync_and_async_vector_envs_with_several_envs_give_the_same_episodes():
     # slot is now reset, so any split of seeds over any vector env drives the same episodes.
     policy = ThreadRecordingPolicy()
     outcomes = []
-    for num_envs, asynchronous in ((1, False), (3, False), (2, True)):
+    # Async: two groups of one worker, then of two and one (EnvGroups: stepped in turn).
+    for num_envs, asynchronous in ((1, False), (3, False), (2, True), (3, True)):
         envs = make_vector_env(num_envs, ["normal", "random"], 25, asynchronous=asynchronous)
         records = {}
         try:
@@ -55,7 +56,7 @@ def test_sync_and_async_vector_envs_with_several_envs_give_the_same_episodes():
         outcomes.append(
             [(r.seed, r.palette, r.episode_return, r.length, r.learner_steps) for r in results] + [frames, labels]
         )
-    assert outcomes[0] == outcomes[1] == outcomes[2]
+    assert outcomes[0] == outcomes[1] == outcomes[2] == outcomes[3]
     assert {o[1] for o in outcomes[0][:4]} == {"normal", "random"}
 
 

@@ -9,7 +9,9 @@ only its missing episodes and gets exactly the ones a run without the crash woul
 Envs run in worker processes (gymnasium's ``AsyncVectorEnv``) when
 ``num_envs > 1``; the expert is computed in the worker, next to the simulator
 state it reads (``ExpertLabels``), and the learner's forward pass runs batched
-in the main process.
+in the main process. The workers come in two groups (``EnvGroups``), each a lane
+of the rollout loop: the forward pass for one lane runs while the other lane's
+workers step, where with one group the workers would wait for it.
 
 A policy is anything with ``act(frames) -> actions`` (uint8 ``[B, 96, 96, 3]`` ->
 float32 ``[B, 3]``), or, non-stationary, ``act_at(frames, steps)`` (forward
@@ -127,6 +129,28 @@ def env_factory(
     return thunk
 
 
+class EnvGroups:
+    """Vector envs of worker processes that ``rollout`` steps in turn.
+
+    While one group's workers step their simulators, the main process runs the
+    learner's forward pass for the group that has just answered, so inference and
+    stepping overlap instead of taking turns (one group: the workers wait for the
+    forward pass and the main process waits for them).
+    """
+
+    def __init__(self, groups: Sequence[AsyncVectorEnv]) -> None:
+        self.groups = list(groups)
+        self.num_envs = sum(g.num_envs for g in self.groups)
+
+    @property
+    def processes(self) -> list:
+        return [p for g in self.groups for p in g.processes]
+
+    def close(self, **kwargs) -> None:
+        for group in self.groups:
+            group.close(**kwargs)
+
+
 def make_vector_env(
     num_envs: int,
     palette: str | Sequence[str],
@@ -135,15 +159,22 @@ def make_vector_env(
     render_mode: str | None = None,
     expert: ExpertConfig | None = None,
     asynchronous: bool | None = None,
-) -> gym.vector.VectorEnv:
+    groups: int = 2,
+) -> gym.vector.VectorEnv | EnvGroups:
     """``num_envs`` labelled envs: worker processes (``asynchronous``, the default for more
-    than one) or all in this process."""
+    than one) or all in this process. Worker processes come in ``groups`` vector envs
+    (``EnvGroups``, as even as the count allows) that rollouts step in turn; 1 gives one
+    vector env whose workers all step at once."""
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}.")
+    if groups < 1:
+        raise ValueError(f"groups must be at least 1, got {groups}.")
     fns = [env_factory(palette, max_episode_steps, render_observations, render_mode, expert)] * num_envs
     if not (num_envs > 1 if asynchronous is None else asynchronous):
         return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
-    return AsyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED, context="spawn")
+    sizes = [len(part) for part in np.array_split(np.arange(num_envs), min(groups, num_envs))]
+    vectors = [AsyncVectorEnv(fns[:size], autoreset_mode=AutoresetMode.DISABLED, context="spawn") for size in sizes]
+    return vectors[0] if len(vectors) == 1 else EnvGroups(vectors)
 
 
 def available_cores() -> int:
@@ -166,7 +197,7 @@ def _inference_threads(envs: gym.vector.VectorEnv, policy: Policy | None):
     worker processes that oversubscribes them (2 cores, 2 workers, feed-forward
     policy: 206 steps/s with 2 threads, 256 with 1). The count is restored after.
     """
-    if policy is None or not isinstance(envs, AsyncVectorEnv):
+    if policy is None or not isinstance(envs, (AsyncVectorEnv, EnvGroups)):
         yield
         return
     import torch  # only the learner's process gets here, and it has torch already
@@ -209,15 +240,17 @@ class _Recording:
 
 
 class _Slots:
-    """The vector env's slots: which episode each drives, and the queue of seeds still to start."""
+    """A vector env's slots: which episode each drives; the queue of seeds still to start and the
+    results, shared by every vector env of a rollout."""
 
-    def __init__(self, envs: gym.vector.VectorEnv, seeds: Sequence[int], mix_base: list[int], palette: str | None):
+    def __init__(self, envs: gym.vector.VectorEnv, queue: list[tuple[int, int]], results: dict[int, EpisodeResult],
+                 mix_base: list[int], palette: str | None):  # fmt: skip
         self.envs = envs
-        self.queue = list(enumerate(int(s) for s in seeds))
+        self.queue = queue
         self.episodes: list[_Episode | None] = [None] * envs.num_envs
         self.mix_base = mix_base
         self.options = {} if palette is None else {"palette": palette}
-        self.results: dict[int, EpisodeResult] = {}
+        self.results = results
 
     @property
     def busy(self) -> bool:
@@ -299,14 +332,32 @@ def _workers_alive(envs: gym.vector.VectorEnv):
                 break
             time.sleep(0.05)
         who = ", ".join(f"pid {pid} (exit code {code})" for pid, code in dead) or "a worker"
-        try:  # the others are waited on no more: a plain close() would block on them, or on the dead pipe
-            envs.close(terminate=True)
-        except Exception:  # noqa: BLE001 (closing what is left must not hide the sentence below)
-            pass
+        _terminate(envs)
         raise EnvWorkerDied(
             f"An env worker process died mid-rollout: {who}; episodes already committed are kept, and "
             "`fit ... --ckpt_path last` drives the rest again."
         ) from error
+
+
+def _terminate(envs: gym.vector.VectorEnv) -> None:
+    """Close a vector env one of whose workers died, waiting on none of them.
+
+    ``close(terminate=True)`` still reads a pending step's answer from every pipe
+    that has something to read, and a dead worker's pipe reads as EOF; then the
+    workers are ended here and the env marked closed, so no later close (or its
+    finaliser) reads that pipe again.
+    """
+    try:
+        envs.close(terminate=True)
+    except Exception:  # noqa: BLE001 (closing what is left must not hide the death being reported)
+        for process in getattr(envs, "processes", []):
+            if process.is_alive():
+                process.terminate()
+            process.join()
+        for pipe in getattr(envs, "parent_pipes", []):
+            if pipe is not None:
+                pipe.close()
+        envs.closed = True
 
 
 def _executed_actions(
@@ -424,26 +475,65 @@ def rollout(
     if not seeds:
         return []
     mix_base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
-    slots = _Slots(envs, seeds, mix_base, palette)
+    queue, results = list(enumerate(int(s) for s in seeds)), {}
+    groups = envs.groups if isinstance(envs, EnvGroups) else [envs]
+    lanes = [_Lane(_Slots(group, queue, results, mix_base, palette)) for group in groups]
     rec = _Recording(keep_frames, video_episodes, action_set, round_index, on_episode)
+    decide = (rule, action_set, expert_transform, rec)
     with _inference_threads(envs, policy if rule.needs_learner else None), _eval_mode(policy), \
             tqdm(total=len(seeds), desc=progress, unit="ep", leave=False, disable=progress is None) as bar:  # fmt: skip
-        obs, _, seen = slots.start(range(envs.num_envs), first=True)
-        while slots.busy:
-            step = rule.step(slots.episodes, obs, seen.track_error)
-            actions, agrees = _executed_actions(step, seen.expert_actions, action_set, expert_transform)
-            for slot, episode in enumerate(slots.episodes):
-                if episode is not None:
-                    _observe(episode, obs[slot], seen.expert_actions[slot], step.expert_acts[slot],
-                             step.labelled[slot], None if agrees is None else agrees[slot], rec)  # fmt: skip
-            with _workers_alive(envs):
-                obs, reward, terminated, truncated, info = envs.step(actions)
-            seen = _Privileged.of(info)
-            finished = _advance(slots.episodes, step, reward, terminated, truncated, info, obs, rec)
-            if finished:
-                bar.update(len(finished))
-                obs, seen = _restart(slots, finished, obs, seen)
-    return [slots.results[i] for i in range(len(seeds))]
+        for lane in lanes:  # the first episodes, in lane order: the same seeds to the same slots every run
+            lane.begin()
+        for lane in lanes:
+            if lane.slots.busy:
+                lane.send(*decide)
+        # Each lane's forward pass runs while the lanes after it step (one lane: steps in turn).
+        while any(lane.in_flight for lane in lanes):
+            for lane in lanes:
+                if lane.in_flight:
+                    bar.update(lane.receive(rec))
+                    if lane.slots.busy:
+                        lane.send(*decide)
+    return [results[i] for i in range(len(seeds))]
+
+
+class _Lane:
+    """One vector env of a rollout: its slots, the state they are in, and the step it has in flight."""
+
+    def __init__(self, slots: _Slots) -> None:
+        self.slots = slots
+        self.envs = slots.envs
+        self.asynchronous = isinstance(self.envs, AsyncVectorEnv)
+        self.in_flight = False
+
+    def begin(self) -> None:
+        self.obs, _, self.seen = self.slots.start(range(self.envs.num_envs), first=True)
+
+    def send(self, rule: Rule, action_set: ActionSet, expert_transform, rec: _Recording) -> None:
+        """Let the rule decide for every slot, keep what the episodes need, and start the step."""
+        step = rule.step(self.slots.episodes, self.obs, self.seen.track_error)
+        actions, agrees = _executed_actions(step, self.seen.expert_actions, action_set, expert_transform)
+        for slot, episode in enumerate(self.slots.episodes):
+            if episode is not None:
+                _observe(episode, self.obs[slot], self.seen.expert_actions[slot], step.expert_acts[slot],
+                         step.labelled[slot], None if agrees is None else agrees[slot], rec)  # fmt: skip
+        self.step, self.actions, self.in_flight = step, actions, True
+        if self.asynchronous:
+            with _workers_alive(self.envs):
+                self.envs.step_async(actions)
+
+    def receive(self, rec: _Recording) -> int:
+        """Finish the step in flight: count it, close the episodes it ended, start the next; how many ended."""
+        with _workers_alive(self.envs):
+            out = self.envs.step_wait() if self.asynchronous else self.envs.step(self.actions)
+        self.in_flight = False
+        obs, reward, terminated, truncated, info = out
+        seen = _Privileged.of(info)
+        finished = _advance(self.slots.episodes, self.step, reward, terminated, truncated, info, obs, rec)
+        if finished:
+            obs, seen = _restart(self.slots, finished, obs, seen)
+        self.obs, self.seen = obs, seen
+        return len(finished)
 
 
 def _advance(episodes, step: Step, reward, terminated, truncated, info, obs, rec: _Recording) -> list[int]:

@@ -60,12 +60,16 @@ def measure(steps: int = 600, pairs: int = 5) -> list[tuple[str, str]]:
     ]
     gym_sps = float(np.median([g for g, _ in timed]))
     fast_sps = float(np.median([f for _, f in timed]))
-    ratio = float(np.median([f / g for g, f in timed]))
+    ratios = [f / g for g, f in timed]
+    ratio = float(np.median(ratios))
     physics = steps_per_second("fast", steps, render=False)
     return [
         ("env steps/s, gymnasium renderer (one core)", f"{gym_sps:.0f}"),
         ("env steps/s, fast renderer (one core)", f"{fast_sps:.0f}"),
-        (f"ratio fast / gymnasium (median of {pairs} alternating pairs)", f"{ratio:.2f}x"),
+        (
+            f"ratio fast / gymnasium (median of {pairs} alternating pairs; range)",
+            f"{ratio:.2f}x ({min(ratios):.2f}-{max(ratios):.2f}x)",
+        ),
         ("env steps/s, no observation rendering", f"{physics:.0f}"),
         ("expert us per action", f"{expert_us_per_action():.0f}"),
     ]

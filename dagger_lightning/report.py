@@ -267,9 +267,11 @@ def table_3(runs: list[RunData]) -> list[str]:
             if not per_run:
                 row.append("—")
                 continue
-            laps = sum(e["lap_finished"] for r in groups[label] for e in r.evaluation["palettes"][palette]["episodes"])
+            tested = [r.evaluation["palettes"][palette] for r in groups[label] if r.evaluation["palettes"].get(palette)]
+            laps = sum(e["lap_finished"] for result in tested for e in result["episodes"])
             episodes = sum(map(len, per_run))
-            row.append(f"{interval(per_run, mean)} · IQM {interval(per_run, iqm)} ({episodes} ep, {laps} laps)")
+            runs = "" if len(per_run) == len(groups[label]) else f", {len(per_run)} of {len(groups[label])} runs"
+            row.append(f"{interval(per_run, mean)} · IQM {interval(per_run, iqm)} ({episodes} ep{runs}, {laps} laps)")
         rows.append(row)
     lines += _table(["policy (best checkpoint)", "runs (training seeds)"] + list(PALETTE_NAMES), rows)
     seeds = sorted({e["seed"] for r in groups[labels[0]] for x in r.evaluation["palettes"].values()

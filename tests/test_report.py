@@ -4,9 +4,11 @@ import json
 import shutil
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
+from dagger_lightning.envs import PALETTE_NAMES
 from dagger_lightning.report import main as report_main
 
 TINY = ["--dagger.rounds", "2", "--dagger.epochs_per_round", "1", "--dagger.episodes_per_round", "2",
@@ -199,3 +201,22 @@ def test_dagger_against_bc_uses_test_returns_per_round_with_bands_over_seeds(swe
     x, y, low, high = _labels_curve(runs, tested=True)
     assert y == [pytest.approx(225.0)] * len(x)  # the mean of both runs' test episodes: 100, 300, 200, 300
     assert all(lo <= 225.0 <= hi for lo, hi in zip(low, high)) and low[0] < high[0]
+
+
+def test_a_palette_some_seeds_lack_pools_the_runs_that_have_it():
+    """A run evaluated on fewer palettes than the others of its setting: each cell pools the runs
+    that have the palette and says how many of them there are."""
+    from dagger_lightning.report import RunData, table_3
+
+    def run(seed, palettes):
+        episodes = lambda score: [{"seed": 1000 + i, "return": score, "lap_finished": True} for i in range(2)]  # noqa: E731
+        history = {"dagger": {"seed": seed}}
+        return RunData(Path(f"seed{seed}"), "feedforward", "none", "DAgger", history,
+                       {"palettes": {p: {"episodes": episodes(score)} for p, score in palettes.items()}})  # fmt: skip
+
+    lines = table_3([run(0, {"normal": 900.0, "random": 800.0}), run(1, {"normal": 700.0, "random": 600.0,
+                                                                        "green": 500.0})])  # fmt: skip
+    row = next(line for line in lines if line.startswith("| feedforward (none) |")).split(" | ")
+    normal, green = row[2], row[2 + PALETTE_NAMES.index("green")]
+    assert normal.startswith("800.0 [700.0, 900.0]") and normal.endswith("(4 ep, 4 laps)")
+    assert green.startswith("500.0 [500.0, 500.0]") and green.endswith("(2 ep, 1 of 2 runs, 2 laps)")

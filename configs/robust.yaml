@@ -14,6 +14,9 @@
 # The figures above read steering as argmax. With the default since, steering_decode: expected
 # (2026-12-16, seed 0, the same commands): normal 921.1 +- 9.9 (min 887.9, 38/40 laps), random
 # 837.6 +- 214.3 (14/20 laps; 880.8 without its one ambiguous draw); docs/results/robust.md.
+# Seeds 0-2 with expected (2026-12-18, `python docs/results/robust/pooled.py --decode expected 0 1 2`):
+# best.ckpt normal 916.8 [908.5, 921.8] (110/120 laps), last.ckpt 919.9 (115/120); random 802.1
+# [732.5, 863.8] (42/60); green 853.2, purple 918.4, blue 914.1, color 906.5, color3 902.8 (seeds 1-2).
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

@@ -90,6 +90,8 @@ def test_a_worker_that_dies_mid_rollout_is_one_error_not_a_hang():
     try:
         with pytest.raises(EnvWorkerDied, match=rf"^An env worker process died mid-rollout: pid {victim.pid} \(exit"):
             rollout(envs, [1, 2, 3, 4], policy=None, beta=1.0)
+        # Every group's workers are ended, not only the dead one's: nothing is left to wait on.
+        assert not any(p.is_alive() for p in envs.processes)
     finally:
         killer.cancel()
         envs.close(terminate=True)

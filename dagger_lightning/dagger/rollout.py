@@ -147,8 +147,15 @@ class EnvGroups:
         return [p for g in self.groups for p in g.processes]
 
     def close(self, **kwargs) -> None:
+        """Close every group, even when closing one of them raises (the first error is raised after)."""
+        errors = []
         for group in self.groups:
-            group.close(**kwargs)
+            try:
+                group.close(**kwargs)
+            except Exception as error:  # noqa: BLE001 (the other groups' workers must still end)
+                errors.append(error)
+        if errors:
+            raise errors[0]
 
 
 def make_vector_env(
@@ -482,18 +489,23 @@ def rollout(
     decide = (rule, action_set, expert_transform, rec)
     with _inference_threads(envs, policy if rule.needs_learner else None), _eval_mode(policy), \
             tqdm(total=len(seeds), desc=progress, unit="ep", leave=False, disable=progress is None) as bar:  # fmt: skip
-        for lane in lanes:  # the first episodes, in lane order: the same seeds to the same slots every run
-            lane.begin()
-        for lane in lanes:
-            if lane.slots.busy:
-                lane.send(*decide)
-        # Each lane's forward pass runs while the lanes after it step (one lane: steps in turn).
-        while any(lane.in_flight for lane in lanes):
+        try:
+            for lane in lanes:  # the first episodes, in lane order: the same seeds to the same slots every run
+                lane.begin()
             for lane in lanes:
-                if lane.in_flight:
-                    bar.update(lane.receive(rec))
-                    if lane.slots.busy:
-                        lane.send(*decide)
+                if lane.slots.busy:
+                    lane.send(*decide)
+            # Each lane's forward pass runs while the lanes after it step (one lane: steps in turn).
+            while any(lane.in_flight for lane in lanes):
+                for lane in lanes:
+                    if lane.in_flight:
+                        bar.update(lane.receive(rec))
+                        if lane.slots.busy:
+                            lane.send(*decide)
+        except EnvWorkerDied:
+            for lane in lanes:  # the other lanes too: a later close() must not wait on their steps or pipes
+                _terminate(lane.envs)
+            raise
     return [results[i] for i in range(len(seeds))]
 
 

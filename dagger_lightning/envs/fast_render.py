@@ -138,7 +138,6 @@ class FastRenderMixin:
     _shifts: np.ndarray | None = None  # None: the surface is not one raster draws on
     _rgb_bytes: np.ndarray | None = None
     _color_cache: dict | None = None
-    _draw_colors: dict | None = None
     _screen: np.ndarray | None = None  # the polygons' screen coordinates, rewritten every frame
     _car_parts: tuple | None = None  # (car, [(body, [float32 vertices per fixture]) per drawn body])
     _font = None
@@ -182,7 +181,7 @@ class FastRenderMixin:
         the RGB colour of each, their (n, 2) float64 screen points, and each polygon's end in them.
 
         Box2D's ``transform * v`` is float32 arithmetic (``b2Mul``), reproduced in float32
-        (``raster.car_world_points``); the rotation, zoom and translation are ``transform``'s.
+        (``raster.car_world_points``); the rotation, zoom and translation are ``_transform_into``'s.
         The points are the same floats ``Car.draw`` hands ``pygame.draw.polygon``
         (``tests/test_fast_render.py`` compares every call).
         """
@@ -252,15 +251,8 @@ class FastRenderMixin:
     def _draw_polygons(self, pixels: np.ndarray, polygons: tuple, flip: bool) -> None:
         """``pygame.draw.polygon`` of each of ``polygons`` (as ``_car_polygons`` gives them) into ``pixels``."""
         colors, points, ends = polygons
-        mapped = np.array([self._mapped_rgb(color) for color in colors], dtype=np.int64)
+        mapped = np.array([self._mapped(color) for color in colors], dtype=np.int64)
         raster.fill_polygons(pixels, points, ends, mapped, flip)
-
-    def _mapped_rgb(self, color) -> int:
-        """The pixel value ``pygame.draw`` writes for an RGB ``color`` on this renderer's surfaces."""
-        key = tuple(color)
-        if key not in self._draw_colors:
-            self._draw_colors[key] = self._canvas.map_rgb(key)
-        return self._draw_colors[key]
 
     def _setup_surfaces(self) -> None:
         self._canvas = pygame.Surface((WINDOW_W, WINDOW_H))  # gymnasium's call: the same pixel format
@@ -279,7 +271,6 @@ class FastRenderMixin:
         # Where each channel's byte sits in a pixel's four, on this machine's byte order.
         self._rgb_bytes = self._shifts // 8 if sys.byteorder == "little" else 3 - self._shifts // 8
         self._color_cache = {}
-        self._draw_colors = {}
 
     def _fast_render(self, mode: str):
         """``_render`` for the ``state_pixels`` and ``rgb_array`` modes."""

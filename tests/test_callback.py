@@ -1,4 +1,5 @@
-"""DAggerCallback's settings: palette lists checked in one sentence, env workers sized to the cores."""
+"""DAggerCallback's settings: palette lists and the collection decode checked in one sentence, env workers
+sized to the cores."""
 
 import pytest
 
@@ -16,6 +17,15 @@ def test_palette_lists_are_checked():
     assert callback.palettes == ("normal", "random") and callback.validation_palettes == ("normal", "random")
     assert DAggerCallback(palette="random", validation_palettes=["normal", "green"]).validation_palettes == (
         "normal", "green")  # fmt: skip
+
+
+def test_collect_decode_is_checked():
+    assert DAggerCallback(collect_decode="argmax").collect_decode == "argmax"
+    assert DAggerCallback().collect_decode is None  # the rollouts read the steering as the model does
+    with pytest.raises(ValueError, match="Unknown --dagger.collect_decode 'mode'; valid: argmax, expected, local"):
+        DAggerCallback(collect_decode="mode")
+    with pytest.raises(ValueError, match="applies under --dagger.method dagger, hg-dagger, ensemble-dagger, not smile"):
+        DAggerCallback(collect_decode="argmax", method="smile")
 
 
 def test_env_workers_default_to_the_available_cores(monkeypatch):

@@ -277,7 +277,7 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
     from dagger_lightning.envs import make_env
 
     fit(tmp_path, "--dagger.palette", "[normal, random]", "--model.augment", "[netrand, shift]",
-        "--model.normalize", "frame", "--dagger.episodes_per_round", "3")  # fmt: skip
+        "--model.normalize", "frame", "--dagger.episodes_per_round", "3", "--dagger.collect_decode", "argmax")  # fmt: skip
     store = AggregateStore(tmp_path / "data")
     meta = np.concatenate([m for _, m in store.open()])
     drawn = {int(s): p.decode() for s, p in zip(meta["seed"], meta["palette"])}
@@ -289,6 +289,7 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
         assert {"return_normal", "return_random", "selection_score"} <= set(record)
         assert record["selection_score"] == pytest.approx((record["return_normal"] + record["return_random"]) / 2)
     assert history["hparams"]["augment"] == ["netrand", "shift"]
+    assert history["dagger"]["collect_decode"] == "argmax" and history["hparams"]["steering_decode"] == "expected"
 
 
 def test_smile_survives_sigkill_and_counts_its_labels(tmp_path):

@@ -3,6 +3,7 @@ import pytest
 import torch
 
 from dagger_lightning.models import ARCHITECTURES, AttentionPolicy, RecurrentAttentionPolicy, load_policy
+from dagger_lightning.models.base import steering_read_as
 
 torch.set_num_threads(2)
 NAMES = list(ARCHITECTURES)
@@ -146,6 +147,24 @@ def test_steering_decode_reads_the_steering_head_as_configured(decode, steer):
     actions = policy.act(_frames(3).numpy())
     np.testing.assert_allclose(actions[:, 0], steer, atol=1e-6)
     np.testing.assert_array_equal(actions[:, 1:], [[0.5, 0.0]] * 3)  # the pedals stay the most likely class
+
+
+def test_steering_read_as_switches_the_decode_inside_the_block_only():
+    policy = ARCHITECTURES["feedforward"](steering_buckets=5)  # expected, the default
+    p = np.array([0.3, 0.0, 0.4, 0.3, 0.0])
+    policy.forward = _FixedLogits(np.log(np.maximum(p, 1e-12)).tolist(), [0.0, 3.0, 0.0]).forward
+    frames = _frames(2).numpy()
+    with steering_read_as(policy, "argmax"):
+        np.testing.assert_allclose(policy.act(frames)[:, 0], 0.0)
+    np.testing.assert_allclose(policy.act(frames)[:, 0], 0.3 * -1.0 + 0.3 * 0.5, atol=1e-6)
+    with pytest.raises(RuntimeError), steering_read_as(policy, "local"):
+        raise RuntimeError  # a rollout that fails leaves the policy's own decode in place
+    assert policy.hparams.steering_decode == "expected"
+    with steering_read_as(policy, None):
+        assert policy.hparams.steering_decode == "expected"
+    with pytest.raises(ValueError, match="Unknown steering decode 'mode'; valid: argmax, expected, local"):
+        with steering_read_as(policy, "mode"):
+            pass
 
 
 def test_checkpoints_from_before_steering_decode_act_on_argmax(tmp_path):

@@ -47,7 +47,8 @@ from dagger_lightning.data.datamodule import AggregatedDataModule
 from dagger_lightning.envs import MAX_EPISODE_STEPS
 from dagger_lightning.envs.palettes import check_palettes
 from dagger_lightning.faults import crash_point
-from dagger_lightning.models.base import constructor_arguments
+from dagger_lightning.actions import STEERING_DECODES
+from dagger_lightning.models.base import constructor_arguments, steering_read_as
 from dagger_lightning.runfolder import (
     BEST_CHECKPOINT,
     CHECKPOINT_DIRNAME,
@@ -71,6 +72,8 @@ _EPOCH_METRICS = {
 }
 # Separates the reinitialisation's draws from the epochs' (both seeded from the run seed).
 _REINIT_STREAM = 0x5EED
+# The methods whose rollouts the learner itself drives (collect_decode applies to it).
+_DECODED_METHODS = ("dagger", "hg-dagger", "ensemble-dagger")
 # Frames of the validation video shown in the attention figure.
 _ATTENTION_FRAMES = 4
 
@@ -122,6 +125,11 @@ class DAggerCallback(L.Callback):
             aggregate's states whose doubt passes the threshold (ThriftyDAgger's
             target intervention rate).
         smile_alpha: smile: the new learner's share of the mixture each round.
+        collect_decode: how the learner reads its steering head while it drives DAgger's
+            rollouts (``argmax``, ``expected`` or ``local``); validation, test and
+            evaluation read it as ``--model.steering_decode`` says. Default: the same
+            as the model. Under ``dagger``, ``hg-dagger`` and ``ensemble-dagger`` only
+            (``smile`` and ``forward-training`` drive copies of earlier learners).
         test_episodes: after each round's validation, also drive the pure learner on
             this many test seeds (from ``seeds.TEST_BASE``) of the first validation
             palette, for the curve of test return against labels; reported only,
@@ -150,6 +158,7 @@ class DAggerCallback(L.Callback):
         ensemble_threshold: float | None = None,
         ensemble_rate: float = ENSEMBLE_RATE,
         smile_alpha: float = SMILE_ALPHA,
+        collect_decode: str | None = None,
         test_episodes: int = 0,
     ) -> None:
         super().__init__()
@@ -174,6 +183,17 @@ class DAggerCallback(L.Callback):
             method, seed, rounds, max_episode_steps, hg_distance=hg_distance, hg_heading=hg_heading,
             ensemble_threshold=ensemble_threshold, ensemble_rate=ensemble_rate, smile_alpha=smile_alpha,
         )  # fmt: skip
+        if collect_decode is not None:
+            if collect_decode not in STEERING_DECODES:
+                raise ValueError(
+                    f"Unknown --dagger.collect_decode {collect_decode!r}; valid: {', '.join(STEERING_DECODES)}."
+                )
+            if self.method.name not in _DECODED_METHODS:
+                raise ValueError(
+                    f"--dagger.collect_decode applies under --dagger.method {', '.join(_DECODED_METHODS)}, "
+                    f"not {self.method.name} (it drives copies of earlier learners)."
+                )
+        self.collect_decode = collect_decode
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written
@@ -313,6 +333,7 @@ class DAggerCallback(L.Callback):
                 "validation_palettes": list(self.validation_palettes),
                 "seed": self.seed,
                 "method": self.method.name,
+                "collect_decode": self.collect_decode or hparams.get("steering_decode"),  # None: a regression head
                 "devices": trainer.world_size,
             },
             "finished": len(self.history) >= self.rounds,
@@ -462,19 +483,20 @@ class DAggerCallback(L.Callback):
                 store.append([result.record], round_index, rank, episode_index=todo[position])
             crash_point("episode-committed")
 
-        results = rollout(
-            self._vector_env(),
-            [seeds[i] for i in todo],
-            policy=pl_module if beta < 1.0 else None,
-            beta=beta,
-            mix_seed=(self.seed, round_index, rank),
-            action_set=pl_module.action_set,
-            round_index=round_index,
-            keep_frames=True,
-            progress=f"round {round_index} rollouts ({self._describe(beta)})" if trainer.is_global_zero else None,
-            on_episode=commit,
-            rule=self.method.rule(round_index, beta, pl_module, store),
-        )
+        with steering_read_as(pl_module, self.collect_decode):
+            results = rollout(
+                self._vector_env(),
+                [seeds[i] for i in todo],
+                policy=pl_module if beta < 1.0 else None,
+                beta=beta,
+                mix_seed=(self.seed, round_index, rank),
+                action_set=pl_module.action_set,
+                round_index=round_index,
+                keep_frames=True,
+                progress=f"round {round_index} rollouts ({self._describe(beta)})" if trainer.is_global_zero else None,
+                on_episode=commit,
+                rule=self.method.rule(round_index, beta, pl_module, store),
+            )
         trainer.strategy.barrier()
         shards = store.shards()  # every rank's, read once
         self.shards = [s["name"] for s in shards]

@@ -68,6 +68,25 @@ def evaluating(module: torch.nn.Module):
         module.train()
 
 
+@contextmanager
+def steering_read_as(policy: torch.nn.Module, decode: str | None):
+    """``policy.act`` reads its steering head as ``decode`` inside the block (None: as it is)."""
+    if decode is None:
+        yield
+        return
+    if decode not in STEERING_DECODES:
+        raise ValueError(f"Unknown steering decode {decode!r}; valid: {', '.join(STEERING_DECODES)}.")
+    had, before = "steering_decode" in policy.hparams, policy.hparams.get("steering_decode")
+    policy.hparams.steering_decode = decode
+    try:
+        yield
+    finally:
+        if had:
+            policy.hparams.steering_decode = before
+        else:
+            del policy.hparams["steering_decode"]
+
+
 class PolicyModule(L.LightningModule):
     """Base of the policy architectures.
 

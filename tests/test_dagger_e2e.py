@@ -277,7 +277,8 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
     from dagger_lightning.envs import make_env
 
     fit(tmp_path, "--dagger.palette", "[normal, random]", "--model.augment", "[netrand, shift]",
-        "--model.normalize", "frame", "--dagger.episodes_per_round", "3", "--dagger.collect_decode", "argmax")  # fmt: skip
+        "--model.normalize", "frame", "--dagger.episodes_per_round", "3",
+        "--dagger.collect_decode", "argmax")  # fmt: skip
     store = AggregateStore(tmp_path / "data")
     meta = np.concatenate([m for _, m in store.open()])
     drawn = {int(s): p.decode() for s, p in zip(meta["seed"], meta["palette"])}

@@ -40,6 +40,7 @@ import numpy as np
 import torch
 from lightning.pytorch.utilities import rank_zero_info
 
+from dagger_lightning.actions import STEERING_DECODES
 from dagger_lightning.dagger.methods import ENSEMBLE_RATE, HG_DISTANCE, HG_HEADING, SMILE_ALPHA, make_method
 from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.dagger.schedules import BetaSchedule
@@ -47,7 +48,6 @@ from dagger_lightning.data.datamodule import AggregatedDataModule
 from dagger_lightning.envs import MAX_EPISODE_STEPS
 from dagger_lightning.envs.palettes import check_palettes
 from dagger_lightning.faults import crash_point
-from dagger_lightning.actions import STEERING_DECODES
 from dagger_lightning.models.base import constructor_arguments, steering_read_as
 from dagger_lightning.runfolder import (
     BEST_CHECKPOINT,

@@ -4,7 +4,7 @@ sized to the cores."""
 import pytest
 
 from dagger_lightning.dagger import rollout as rollout_module
-from dagger_lightning.dagger.callback import DAggerCallback
+from dagger_lightning.dagger.callback import DAggerCallback, replaces_best
 from dagger_lightning.evaluation import evaluate as evaluate_module
 
 
@@ -26,6 +26,26 @@ def test_collect_decode_is_checked():
         DAggerCallback(collect_decode="mode")
     with pytest.raises(ValueError, match="applies under --dagger.method dagger, hg-dagger, ensemble-dagger, not smile"):
         DAggerCallback(collect_decode="argmax", method="smile")
+
+
+def _selected(scores, margin):
+    best, kept = float("-inf"), None
+    for i, score in enumerate(scores):
+        if replaces_best(score, best, margin):
+            best, kept = max(best, score), i
+    return kept
+
+
+def test_selection_margin_keeps_the_latest_round_within_it_of_the_best():
+    scores = [105.0, 768.2, 909.2, 925.7, 918.1, 924.3]
+    assert _selected(scores, 0) == 3  # the highest score
+    assert _selected(scores, 10) == 5  # the latest within 10 of 925.7
+    assert _selected(scores, 5) == 5 and _selected(scores, 1) == 3
+    assert _selected([918.9, 861.3, 903.9], 10) == 0  # a round 15 under the best does not replace it
+    assert _selected([900.0, 930.0, 921.0, 925.0], 10) == 3  # the reference stays the best score, 930
+    assert _selected([900.0, 930.0, 921.0, 919.0], 10) == 2
+    with pytest.raises(ValueError, match="selection_margin must be at least 0 .* got -1"):
+        DAggerCallback(selection_margin=-1)
 
 
 def test_env_workers_default_to_the_available_cores(monkeypatch):

@@ -278,7 +278,7 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
 
     fit(tmp_path, "--dagger.palette", "[normal, random]", "--model.augment", "[netrand, shift]",
         "--model.normalize", "frame", "--dagger.episodes_per_round", "3",
-        "--dagger.collect_decode", "argmax")  # fmt: skip
+        "--dagger.collect_decode", "argmax", "--dagger.selection_margin", "2000")  # fmt: skip
     store = AggregateStore(tmp_path / "data")
     meta = np.concatenate([m for _, m in store.open()])
     drawn = {int(s): p.decode() for s, p in zip(meta["seed"], meta["palette"])}
@@ -291,6 +291,8 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
         assert record["selection_score"] == pytest.approx((record["return_normal"] + record["return_random"]) / 2)
     assert history["hparams"]["augment"] == ["netrand", "shift"]
     assert history["dagger"]["collect_decode"] == "argmax" and history["hparams"]["steering_decode"] == "expected"
+    # A margin wider than any return's range: every round replaces best.ckpt, so it holds the last round.
+    assert [r["selected_round"] for r in history["rounds"]] == [r["round"] for r in history["rounds"]]
 
 
 def test_smile_survives_sigkill_and_counts_its_labels(tmp_path):

@@ -78,6 +78,12 @@ _DECODED_METHODS = ("dagger", "hg-dagger", "ensemble-dagger")
 _ATTENTION_FRAMES = 4
 
 
+def replaces_best(score: float, best: float, margin: float = 0.0) -> bool:
+    """Whether a round scoring ``score`` becomes best.ckpt, the best score so far being
+    ``best``: above it, or with a margin, no more than ``margin`` under it."""
+    return score > best or (margin > 0 and score >= best - margin)
+
+
 def _check_at_least(low: int, **values: int) -> None:
     for name, value in values.items():
         if value < low:
@@ -104,7 +110,12 @@ class DAggerCallback(L.Callback):
             each training episode's palette is then drawn from the list by its seed.
         validation_palettes: the palettes validated on, each on its own
             ``validation_episodes`` tracks (default: the training palettes). The best
-            checkpoint is the one with the highest mean of the per-palette mean returns.
+            checkpoint is the one with the highest mean of the per-palette mean returns
+            (the selection score), or see ``selection_margin``.
+        selection_margin: a round replaces best.ckpt when its selection score is within
+            this many points of the best score so far, not only above it: among rounds the
+            validation tracks cannot tell apart, the latest (trained on the most of D)
+            wins. 0 (the default) keeps the highest-scoring round.
         seed: run seed; with it the training episodes' env seeds and the mixing
             draws are fixed, so a run is reproducible.
         log_video: log a video of one validation episode per round.
@@ -159,6 +170,7 @@ class DAggerCallback(L.Callback):
         ensemble_rate: float = ENSEMBLE_RATE,
         smile_alpha: float = SMILE_ALPHA,
         collect_decode: str | None = None,
+        selection_margin: float = 0.0,
         test_episodes: int = 0,
     ) -> None:
         super().__init__()
@@ -166,6 +178,11 @@ class DAggerCallback(L.Callback):
                         max_episode_steps=max_episode_steps, validation_episodes=validation_episodes,
                         num_envs=default_num_envs(num_envs))  # fmt: skip
         _check_at_least(0, seed=seed, test_episodes=test_episodes)
+        if not selection_margin >= 0:
+            raise ValueError(
+                f"--dagger.selection_margin must be at least 0 (points of return), got {selection_margin}."
+            )
+        self.selection_margin = float(selection_margin)
         self.schedule = BetaSchedule(beta, rounds, beta_value, beta_decay)
         self.rounds = rounds
         self.epochs_per_round = epochs_per_round
@@ -199,6 +216,7 @@ class DAggerCallback(L.Callback):
         self.collecting: int | None = None  # the round whose resume point is written
         self.shards: list[str] = []
         self.best_return = -math.inf
+        self.selected_round: int | None = None  # the round best.ckpt holds
         self.history: list[dict[str, float]] = []
         self.epochs: list[dict[str, float]] = []
         self.timings = {"rollout_s": 0.0, "validation_s": 0.0}
@@ -214,6 +232,7 @@ class DAggerCallback(L.Callback):
             "collecting": self.collecting,
             "shards": list(self.shards),
             "best_return": self.best_return,
+            "selected_round": self.selected_round,
             "history": list(self.history),
             "epochs": list(self.epochs),
             "timings": dict(self.timings),
@@ -228,6 +247,7 @@ class DAggerCallback(L.Callback):
         self.collecting = state_dict.get("collecting")
         self.shards = list(state_dict["shards"])
         self.best_return = state_dict["best_return"]
+        self.selected_round = state_dict.get("selected_round")
         self.history = list(state_dict["history"])
         self.epochs = list(state_dict.get("epochs", []))
         self.timings = dict(state_dict.get("timings", self.timings))
@@ -333,6 +353,7 @@ class DAggerCallback(L.Callback):
                 "validation_palettes": list(self.validation_palettes),
                 "seed": self.seed,
                 "method": self.method.name,
+                "selection_margin": self.selection_margin,
                 "collect_decode": self.collect_decode or hparams.get("steering_decode"),  # None: a regression head
                 "devices": trainer.world_size,
             },
@@ -560,9 +581,10 @@ class DAggerCallback(L.Callback):
         stats = summarise(results)
         palette_means = {palette: summarise(r)["return_mean"] for palette, r in per_palette.items()}
         score = float(np.mean(list(palette_means.values())))
-        improved = score > self.best_return
+        improved = replaces_best(score, self.best_return, self.selection_margin)
         if improved:
-            self.best_return = score
+            self.best_return = max(score, self.best_return)
+            self.selected_round = round_index
         record = {
             "dagger/round": round_index,
             "dagger/beta": self.schedule(round_index),
@@ -573,6 +595,7 @@ class DAggerCallback(L.Callback):
             "dagger/expert_agreement_val": stats["expert_agreement"],
             "dagger/selection_score": score,
             "dagger/best_return": self.best_return,
+            "dagger/selected_round": self.selected_round,
             "dagger/dataset_size": len(self._datamodule(trainer).store),
             # The expert labels pi_i has trained on: the x axis of label efficiency.
             "dagger/labels_total": sum(v["labels"] for r, v in self.labels.items() if r <= round_index),
@@ -592,7 +615,7 @@ class DAggerCallback(L.Callback):
         rank_zero_info(
             f"DAgger round {round_index} validation: return {stats['return_mean']:.1f} "
             f"+- {stats['return_std']:.1f} (min {stats['return_min']:.1f}) over "
-            f"{len(results)} episodes ({by_palette}){' - new best' if improved else ''}."
+            f"{len(results)} episodes ({by_palette}){' - kept as best.ckpt' if improved else ''}."
         )
 
     def _test(self, trainer: L.Trainer, learner, round_index: int) -> float:

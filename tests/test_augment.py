@@ -65,3 +65,29 @@ def test_frame_normalisation_is_invariant_to_a_colour_shift_and_scale():
     torch.testing.assert_close(policy.preprocess(frames), policy.preprocess(shifted), atol=1e-4, rtol=1e-4)
     with pytest.raises(ValueError, match="valid: fixed, frame"):
         FeedForwardPolicy(normalize="imagenet")
+
+
+def test_consistency_loss_is_the_cosine_distance_of_two_views_features():
+    torch.manual_seed(0)
+    policy = FeedForwardPolicy(augment=["netrand"], consistency=0.5)
+    batch = _batch(8)
+    first, second = policy.batch_frames(batch, "train"), policy.batch_frames(batch, "train")
+    assert not torch.equal(first, second)  # two draws of the augmentations
+    logits, distance = policy._two_views(first, second)
+    assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(logits, policy(first)))  # the first view's logits
+    a, b = policy.features(policy.preprocess(first)), policy.features(policy.preprocess(second))
+    assert distance > 0 and torch.isclose(distance, (1 - torch.nn.functional.cosine_similarity(a, b)).mean())
+    assert policy._two_views(first, first.clone())[1].abs() < 1e-5  # one view twice: nothing to pull together
+    views = iter([first, second])  # the training loss adds the weighted distance to the cross-entropy
+    policy.batch_frames = lambda batch, stage: next(views)
+    policy.log = lambda *args, **kwargs: None
+    cross_entropy = sum(torch.nn.functional.cross_entropy(h, batch["labels"][:, i]) for i, h in enumerate(logits))
+    assert torch.isclose(policy.model_step(batch, "train"), cross_entropy + 0.5 * distance, atol=1e-5)
+
+
+def test_consistency_needs_an_augmentation_and_one_head():
+    for kwargs in ({"consistency": 0.5}, {"consistency": 0.5, "augment": ["shift"], "ensemble": 2},
+                   {"consistency": -1.0, "augment": ["shift"]}):  # fmt: skip
+        with pytest.raises(ValueError, match="consistency must be >= 0, and above 0 it needs an augmentation"):
+            FeedForwardPolicy(**kwargs)
+    assert FeedForwardPolicy(consistency=0.5, jitter=0.2).hparams.consistency == 0.5

@@ -112,6 +112,11 @@ class PolicyModule(L.LightningModule):
             ``jitter`` (kornia colour jitter, hue included), ``grayscale``,
             ``netrand`` (a fresh random 3x3 conv per batch, Lee et al. 2020),
             ``shift`` (DrQ's random shift); e.g. ``[netrand, shift]``.
+        consistency: weight of a feature-consistency loss in training (SODA/SECANT
+            style): each batch is augmented twice, and one minus the cosine similarity
+            of the trunk's features of the two views is added to the loss, so that
+            the trunk learns to ignore what the augmentations change. 0 (the default)
+            trains on one view; needs an augmentation and a one-head policy.
         normalize: input normalisation, ``fixed`` ((x - 0.5) / 0.25) or ``frame``
             (each frame's channels standardised by their own mean and std).
         steering_decode: how ``act`` turns the steering head into a command:
@@ -154,6 +159,7 @@ class PolicyModule(L.LightningModule):
         class_weighting: str = "none",
         jitter: float = 0.0,
         augment: list[str] | None = None,
+        consistency: float = 0.0,
         normalize: str = "fixed",
         steering_decode: str = "expected",
         channels_last: bool = False,
@@ -182,6 +188,12 @@ class PolicyModule(L.LightningModule):
         if steering_decode not in STEERING_DECODES:
             raise ValueError(f"Unknown steering_decode {steering_decode!r}; valid: {', '.join(STEERING_DECODES)}.")
         self.augmentation = build_augmentation(augment or ())
+        if consistency < 0 or (consistency > 0 and (ensemble > 1 or not (len(self.augmentation) or jitter > 0))):
+            raise ValueError(
+                f"consistency must be >= 0, and above 0 it needs an augmentation (--model.augment or jitter) "
+                f"and a one-head policy; got consistency={consistency}, augment={list(augment or [])}, "
+                f"jitter={jitter}, ensemble={ensemble}."
+            )
         self.save_hyperparameters(ignore=["trunk"])  # a module is no hyperparameter: the checkpoint records it
         self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
         # Each bucket's steering, on the model's device: built once, not per rollout step.
@@ -382,6 +394,10 @@ class PolicyModule(L.LightningModule):
                 weight = self._class_weights(i, labels[:, i], stage)
                 loss = loss + sum(F.cross_entropy(m[i], labels[:, i], weight=weight) for m in members) / len(members)
             logits = _ensemble_mean(members)
+        elif stage == "train" and self.hparams.get("consistency", 0.0) > 0:
+            logits, distance = self._two_views(frames, self.batch_frames(batch, stage))
+            loss = loss + self.hparams.consistency * distance
+            self.log("train/consistency", distance, on_step=False, on_epoch=True)
         else:
             logits = self(frames)
         for i, (name, head_logits) in enumerate(zip(self.action_set.head_names, logits)):
@@ -393,6 +409,13 @@ class PolicyModule(L.LightningModule):
             self.log(f"{stage}/acc_{name}", metric, on_step=False, on_epoch=True)
         self.log_loss(stage, loss)
         return loss
+
+    def _two_views(self, first: torch.Tensor, second: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
+        """The first view's logits, and the mean cosine distance between the two views' features."""
+        # Two passes, not one of both: batch norm then sees each view's batch alone, as without the loss.
+        a, b = (self.features(self.preprocess(view)) for view in (first, second))
+        logits = list(torch.split(self.head(a), list(self.action_set.head_sizes), dim=1))
+        return logits, (1.0 - F.cosine_similarity(a, b, dim=1)).mean()
 
     def _class_weights(self, head: int, target: torch.Tensor, stage: str) -> torch.Tensor | None:
         if self.hparams.class_weighting == "none":

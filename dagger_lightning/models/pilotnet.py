@@ -33,6 +33,11 @@ class PilotNetPolicy(PolicyModule):
                 f"PilotNetPolicy regresses one action and has no ensemble; got --model.ensemble {self.ensemble_size} "
                 "(ensembles are for FeedForwardPolicy, RecurrentPolicy, AttentionPolicy, RecurrentAttentionPolicy)."
             )
+        if self.hparams.consistency > 0:
+            raise ValueError(
+                f"PilotNetPolicy trains without a consistency loss; got --model.consistency {self.hparams.consistency} "
+                "(it is for FeedForwardPolicy, RecurrentPolicy, AttentionPolicy, RecurrentAttentionPolicy)."
+            )
         self.trunk = PilotNetTrunk()
         # DAVE-2's 100-50-10 stack, a regression head: no classification heads, class counts or accuracies.
         features = self._feature_size()

@@ -1,0 +1,34 @@
+#!/usr/bin/env bash
+# One training seed of configs/robust.yaml with extra fit arguments, fitted and evaluated;
+# resumable: a finished fit is kept, a cut one continues from last.ckpt, and an evaluation
+# already written is skipped.
+#   bash docs/results/robust/run_recipe.sh NAME SEED [FIT ARGUMENTS ...]
+#   bash docs/results/robust/run_recipe.sh netrand 0 --model.augment "[jitter, netrand]"
+# Writes docs/results/robust/NAME/seedSEED/: history.json, dev_best_{normal,random}.json
+# (development seeds 900000-900019), eval_best_PALETTE.json (test seeds from 1000: 40 on
+# normal, 20 on the others), eval_last_normal.json and wall_time.txt.
+# Run from the repository root (or a worktree of it); RUNS, OUT and PY may point elsewhere.
+set -euo pipefail
+PY=${PY:-.venv/bin/python}
+name=$1 s=$2
+shift 2
+run=${RUNS:-runs/robust-recipes}/$name/seed$s out=${OUT:-docs/results/robust}/$name/seed$s
+export SDL_VIDEODRIVER=dummy WANDB_MODE=offline
+evaluate() {  # checkpoint palette episodes seed file
+  [ -f "$5" ] || "$PY" -m dagger_lightning evaluate --ckpt_path "$1" --palette "$2" --episodes "$3" \
+    --seed "$4" --no_progress --output "$5"
+}
+mkdir -p "$out"
+if ! grep -q '"finished": true' "$run/history.json" 2>/dev/null; then
+  resume=()
+  [ -f "$run/checkpoints/last.ckpt" ] && resume=(--ckpt_path last)
+  start=$(date +%s)
+  "$PY" -m dagger_lightning fit --config configs/robust.yaml --dagger.seed "$s" "$@" \
+    --trainer.default_root_dir "$run" "${resume[@]}"
+  echo "fit $* (seed $s): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
+fi
+cp "$run/history.json" "$out/"
+for p in normal random; do evaluate "$run/checkpoints/best.ckpt" $p 20 900000 "$out/dev_best_$p.json"; done
+evaluate "$run/checkpoints/best.ckpt" normal 40 1000 "$out/eval_best_normal.json"
+for p in random green purple blue color color3; do evaluate "$run/checkpoints/best.ckpt" $p 20 1000 "$out/eval_best_$p.json"; done
+evaluate "$run/checkpoints/last.ckpt" normal 40 1000 "$out/eval_last_normal.json"

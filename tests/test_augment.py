@@ -1,10 +1,11 @@
 """Training-only augmentations: shapes and dtype kept, pixels changed in training, no-ops in evaluation."""
 
+import numpy as np
 import pytest
 import torch
 
 from dagger_lightning.models import FeedForwardPolicy
-from dagger_lightning.models.components.augment import AUGMENTATIONS, build_augmentation
+from dagger_lightning.models.components.augment import AUGMENTATIONS, RandomConvolution, build_augmentation
 
 
 def _batch(n=16):
@@ -91,3 +92,20 @@ def test_consistency_needs_an_augmentation_and_one_head():
         with pytest.raises(ValueError, match="consistency must be >= 0, and above 0 it needs an augmentation"):
             FeedForwardPolicy(**kwargs)
     assert FeedForwardPolicy(consistency=0.5, jitter=0.2).hparams.consistency == 0.5
+
+
+def test_test_draws_act_on_the_mean_over_random_convolutions():
+    policy = FeedForwardPolicy(augment=["netrand"]).eval()
+    frames = _batch(4)["frames"]
+    plain = policy.act(frames.numpy())
+    policy.test_draws = 3
+    torch.manual_seed(0)
+    drawn = policy.act(frames.numpy())
+    torch.manual_seed(0)  # the same three draws, by hand
+    x = torch.nn.functional.interpolate(frames.permute(0, 3, 1, 2).float() / 255, size=(48, 48), mode="area")
+    convolve = RandomConvolution(p=1.0)
+    views = [convolve(x) for _ in range(3)]
+    with torch.no_grad():
+        mean = [torch.stack([policy(v)[i].log_softmax(dim=1) for v in views]).mean(dim=0) for i in range(2)]
+    np.testing.assert_allclose(drawn, policy._actions(mean), atol=1e-5)
+    assert drawn.shape == plain.shape and not np.allclose(drawn, plain)

@@ -134,4 +134,9 @@ def test_steering_decode_overrides_the_checkpoint_and_is_recorded(tmp_path, caps
                           steering_decode=decode)  # fmt: skip
         assert result["steering_decode"] == (decode or "expected")
     assert main(["--policy", "expert", "--steering_decode", "argmax", "--episodes", "1", "--no_progress"]) == 2
-    assert "--steering_decode applies to a learner's checkpoint" in capsys.readouterr().err
+    assert "--steering_decode and --test_draws apply to a learner's checkpoint" in capsys.readouterr().err
+    result = evaluate(ckpt_path=str(tmp_path / "ff.ckpt"), episodes=1, max_episode_steps=5, progress=False,
+                      test_draws=3)  # fmt: skip
+    assert result["test_draws"] == 3 and len(result["episodes"]) == 1
+    with pytest.raises(ValueError, match="--test_draws must be >= 0 and needs a classification policy's checkpoint"):
+        evaluate(ckpt_path=str(tmp_path / "ff.ckpt"), episodes=1, max_episode_steps=5, progress=False, test_draws=-1)

@@ -75,6 +75,7 @@ def evaluate(
     progress: bool = True,
     env_cache: dict | None = None,
     steering_decode: str | None = None,
+    test_draws: int = 0,
 ) -> dict[str, Any]:
     """Evaluate one policy on one palette; returns the contract's JSON object.
 
@@ -83,7 +84,10 @@ def evaluate(
     call (``--palette all``: every palette in the same workers, started once; an
     episode's palette is a reset argument, so the episodes are the same).
     ``steering_decode`` overrides the checkpoint's (``argmax``, ``expected`` or ``local``), so one
-    set of weights can be measured both ways.
+    set of weights can be measured both ways. ``test_draws`` K > 0 makes a checkpoint act on
+    its mean log-probabilities over K random convolutions of each frame (for a learner
+    trained with ``--model.augment [netrand]``); the draws come from torch's generator, so
+    such episodes are not repeatable bit for bit.
     """
     check_palette(palette)
     if episodes < 1:
@@ -106,8 +110,18 @@ def evaluate(
             for part in parts:
                 part.hparams.steering_decode = steering_decode
         steering_decode = parts[-1].hparams.get("steering_decode")
-    elif steering_decode is not None:
-        raise ValueError("--steering_decode applies to a learner's checkpoint; pass --ckpt_path PATH.")
+        if test_draws:
+            from dagger_lightning.models.base import PolicyModule
+
+            if test_draws < 0 or any(type(part).act is not PolicyModule.act for part in parts):
+                raise ValueError(
+                    f"--test_draws must be >= 0 and needs a classification policy's checkpoint (not PilotNet); "
+                    f"got {test_draws} for {type(parts[-1]).__name__}."
+                )
+            for part in parts:
+                part.test_draws = test_draws
+    elif steering_decode is not None or test_draws:
+        raise ValueError("--steering_decode and --test_draws apply to a learner's checkpoint; pass --ckpt_path PATH.")
     elif policy == "expert":
         name = "expert"
     elif policy == "expert-pid":
@@ -172,6 +186,7 @@ def evaluate(
         "ambiguous": ambiguity(results),
         "steps_per_second": stats["steps"] / max(elapsed, 1e-9),
         "steering_decode": steering_decode,
+        "test_draws": test_draws,
     }
 
 
@@ -306,6 +321,14 @@ def build_parser() -> argparse.ArgumentParser:
         "probability-weighted steering (expected), or that over the most likely bucket and its "
         "neighbours (local); default: what the checkpoint was trained with",
     )
+    parser.add_argument(
+        "--test_draws",
+        type=int,
+        default=0,
+        metavar="K",
+        help="checkpoints only: act on the mean over K random convolutions of each frame (netrand's "
+        "test-time average, for a learner trained with --model.augment [netrand]); default 0: the frame itself",
+    )
     parser.add_argument("--output", default=None, help="write the JSON result to this file")
     parser.add_argument(
         "--video", default=None, metavar="DIR", help="write an mp4 and a frame strip (png) per episode into DIR"
@@ -366,6 +389,7 @@ def main(argv: list[str] | None = None) -> int:
                 progress=not args.no_progress,
                 env_cache=env_cache,
                 steering_decode=args.steering_decode,
+                test_draws=args.test_draws,
             )
             print(summary_line(results[palette]), flush=True)
     except (ValueError, FileNotFoundError, RuntimeError) as error:

@@ -33,7 +33,7 @@ from torch import nn
 from torchmetrics.classification import MulticlassAccuracy
 
 from dagger_lightning.actions import FACTORISED, STEERING_DECODES, ActionSet
-from dagger_lightning.models.components.augment import build_augmentation
+from dagger_lightning.models.components.augment import RandomConvolution, build_augmentation
 
 FRAME_SIZE = 96  # CarRacing's observation is 96x96x3
 INITS = ("xavier", "kaiming")
@@ -188,6 +188,8 @@ class PolicyModule(L.LightningModule):
         if steering_decode not in STEERING_DECODES:
             raise ValueError(f"Unknown steering_decode {steering_decode!r}; valid: {', '.join(STEERING_DECODES)}.")
         self.augmentation = build_augmentation(augment or ())
+        # ``evaluate --test_draws K`` sets it: act on the mean over K random convolutions of each frame.
+        self.test_draws = 0
         if consistency < 0 or (consistency > 0 and (ensemble > 1 or not (len(self.augmentation) or jitter > 0))):
             raise ValueError(
                 f"consistency must be >= 0, and above 0 it needs an augmentation (--model.augment or jitter) "
@@ -323,7 +325,20 @@ class PolicyModule(L.LightningModule):
         """
         with evaluating(self):
             frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
+            if self.test_draws:
+                return self._actions(self._drawn_logits(frames, self.test_draws))
             return self._actions(self(frames))
+
+    def _drawn_logits(self, frames: torch.Tensor, draws: int) -> list[torch.Tensor]:
+        """Per action head, the mean log-probabilities over ``draws`` random convolutions of
+        the frames (netrand's Monte Carlo test-time average, Lee et al. 2020), in one batch."""
+        x = frames.permute(0, 3, 1, 2).float().div_(255.0)
+        size = self.hparams.input_size
+        if x.shape[-1] != size:
+            x = F.interpolate(x, size=(size, size), mode="area")
+        convolve = RandomConvolution(p=1.0)
+        logits = self(torch.cat([convolve(x) for _ in range(draws)]))
+        return [head.log_softmax(dim=1).unflatten(0, (draws, len(x))).mean(dim=0) for head in logits]
 
     def _actions(self, logits: list[torch.Tensor]) -> np.ndarray:
         """One logit tensor per action head -> CarRacing actions, steering as ``steering_decode`` says."""

@@ -2,6 +2,7 @@
 
     python docs/results/robust/pooled.py 0 1                  # argmax steering: seed 0 = run A, seed 1
     python docs/results/robust/pooled.py --decode expected 0  # steering_decode expected (the default since)
+    python docs/results/robust/pooled.py --variant collect-decoupled 0 1  # the runs under robust/NAME/seedS
 
 The report's Table 3 (``dagger_lightning/report.py``: mean and IQM with their
 two-level bootstrap 95% intervals, episodes and laps), once for best.ckpt and once
@@ -20,15 +21,18 @@ from dagger_lightning.envs import PALETTE_NAMES
 HERE = Path(__file__).parent
 
 
-def seed_folder(seed: int, decode: str) -> tuple[Path, str]:
-    """(folder, file prefix) of a training seed's run under the steering decode it trained with."""
+def seed_folder(seed: int, decode: str, variant: str | None = None) -> tuple[Path, str]:
+    """(folder, file prefix) of a training seed's run: a variant's (``run_recipe.sh`` NAME), or
+    the recipe's under the steering decode it trained with."""
+    if variant is not None:
+        return HERE / variant / f"seed{seed}", "eval"
     if decode == "expected":
         return HERE / "expected" / f"seed{seed}", "eval"
     return (HERE / "A", "test") if seed == 0 else (HERE / f"seed{seed}", "eval")
 
 
-def seed_run(seed: int, checkpoint: str, decode: str = "argmax") -> report.RunData:
-    folder, prefix = seed_folder(seed, decode)
+def seed_run(seed: int, checkpoint: str, decode: str = "argmax", variant: str | None = None) -> report.RunData:
+    folder, prefix = seed_folder(seed, decode, variant)
     palettes = {}
     for palette in PALETTE_NAMES:
         path = folder / f"{prefix}_{checkpoint}_{palette}.json"
@@ -42,7 +46,10 @@ if __name__ == "__main__":
     parser.add_argument("seeds", type=int, nargs="*", default=[0, 1])
     parser.add_argument("--decode", choices=("argmax", "expected"), default="argmax",
                         help="the runs trained with this steering decode")  # fmt: skip
+    parser.add_argument("--variant", default=None, help="a variant's folder under docs/results/robust/ instead")
     args = parser.parse_args()
     for checkpoint in ("best", "last"):
-        print(f"### {checkpoint}.ckpt, training seeds {', '.join(map(str, args.seeds))} ({args.decode} steering)\n")
-        print("\n".join(report.table_3([seed_run(seed, checkpoint, args.decode) for seed in args.seeds])[2:]))
+        what = args.variant or f"{args.decode} steering"
+        print(f"### {checkpoint}.ckpt, training seeds {', '.join(map(str, args.seeds))} ({what})\n")
+        runs = [seed_run(seed, checkpoint, args.decode, args.variant) for seed in args.seeds]
+        print("\n".join(report.table_3(runs)[2:]))

@@ -48,6 +48,17 @@ def test_selection_margin_keeps_the_latest_round_within_it_of_the_best():
         DAggerCallback(selection_margin=-1)
 
 
+def test_a_checkpoint_from_before_the_margin_resumes_with_its_best_round():
+    callback = DAggerCallback()
+    state = callback.state_dict()
+    del state["selected_round"]
+    state["best_return"] = 910.0
+    state["history"] = [{"round": 0.0, "selection_score": 500.0}, {"round": 1.0, "selection_score": 910.0},
+                        {"round": 2.0, "selection_score": 905.0}]  # fmt: skip
+    callback.load_state_dict(state)
+    assert callback.selected_round == 1
+
+
 def test_env_workers_default_to_the_available_cores(monkeypatch):
     monkeypatch.setattr(rollout_module.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
     assert DAggerCallback().num_envs == 4

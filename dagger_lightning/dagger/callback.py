@@ -247,8 +247,11 @@ class DAggerCallback(L.Callback):
         self.collecting = state_dict.get("collecting")
         self.shards = list(state_dict["shards"])
         self.best_return = state_dict["best_return"]
-        self.selected_round = state_dict.get("selected_round")
         self.history = list(state_dict["history"])
+        self.selected_round = state_dict.get("selected_round")
+        if self.selected_round is None:  # a checkpoint from before selection_margin: the best-scoring round
+            scored = [r for r in self.history if r.get("selection_score") == self.best_return]
+            self.selected_round = int(scored[-1]["round"]) if scored else None
         self.epochs = list(state_dict.get("epochs", []))
         self.timings = dict(state_dict.get("timings", self.timings))
         stored = state_dict.get("method_name", self.method.name)  # older checkpoints do not say
@@ -595,11 +598,12 @@ class DAggerCallback(L.Callback):
             "dagger/expert_agreement_val": stats["expert_agreement"],
             "dagger/selection_score": score,
             "dagger/best_return": self.best_return,
-            "dagger/selected_round": self.selected_round,
             "dagger/dataset_size": len(self._datamodule(trainer).store),
             # The expert labels pi_i has trained on: the x axis of label efficiency.
             "dagger/labels_total": sum(v["labels"] for r, v in self.labels.items() if r <= round_index),
         }
+        if self.selected_round is not None:
+            record["dagger/selected_round"] = self.selected_round
         if len(per_palette) > 1:
             for palette, palette_mean in palette_means.items():
                 record[f"dagger/return_{palette}"] = palette_mean

@@ -345,12 +345,16 @@ def labels_of(run: RunData) -> int:
 
 
 def best_checkpoint_labels(run: RunData) -> int:
-    """The labels best.ckpt trained on: those of the first round with the best validation score."""
+    """The labels best.ckpt trained on: those of the round it holds (``selected_round``; in
+    histories from before it, the first round with the best validation score)."""
     rounds = run.history.get("rounds", [])
     if not rounds:
         return 0
-    scores = [h.get("selection_score", h["return_mean"]) for h in rounds]
-    best = rounds[int(np.argmax(scores))]  # the first of equal scores: a tie does not replace best.ckpt
+    if "selected_round" in rounds[-1]:
+        best = next(h for h in rounds if int(h["round"]) == int(rounds[-1]["selected_round"]))
+    else:
+        scores = [h.get("selection_score", h["return_mean"]) for h in rounds]
+        best = rounds[int(np.argmax(scores))]  # the first of equal scores: a tie does not replace best.ckpt
     return int(best.get("labels_total", best.get("dataset_size", 0)))
 
 

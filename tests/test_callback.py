@@ -59,6 +59,41 @@ def test_a_checkpoint_from_before_the_margin_resumes_with_its_best_round():
     assert callback.selected_round == 1
 
 
+def test_the_collection_rollouts_read_the_steering_as_collect_decode(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from dagger_lightning.dagger import callback as callback_module
+    from dagger_lightning.data.datamodule import AggregatedDataModule
+    from dagger_lightning.data.store import AggregateStore
+    from dagger_lightning.models import FeedForwardPolicy
+
+    seen = []  # how the learner read its steering while the round's rollouts ran
+    monkeypatch.setattr(callback_module, "rollout", lambda *args, policy=None, **kwargs: seen.append(
+        (policy.steering_decode, policy.hparams.steering_decode)) or [])  # fmt: skip
+    datamodule = AggregatedDataModule()
+    datamodule.store = AggregateStore(tmp_path / "data")
+    trainer = SimpleNamespace(global_rank=0, is_global_zero=True, strategy=SimpleNamespace(barrier=lambda: None),
+                              datamodule=datamodule, loggers=[], global_step=0)  # fmt: skip
+    policy = FeedForwardPolicy()  # reads expected
+    for decode, read in ((None, "expected"), ("argmax", "argmax"), ("local", "local")):
+        callback = DAggerCallback(collect_decode=decode, beta="constant", beta_value=0.5)
+        callback._envs = object()  # no env workers: the rollout is the stand-in above
+        callback._collect(trainer, policy, 1, resumed=True)
+        assert seen[-1] == (read, "expected")  # the hyperparameter a checkpoint records stays the policy's own
+        assert policy.steering_decode == "expected"
+
+
+def test_collect_decode_is_refused_for_a_regression_policy(tmp_path):
+    from types import SimpleNamespace
+
+    from dagger_lightning.data.datamodule import AggregatedDataModule
+    from dagger_lightning.models import PilotNetPolicy
+
+    trainer = SimpleNamespace(datamodule=AggregatedDataModule())
+    with pytest.raises(ValueError, match="--dagger.collect_decode argmax reads a steering head's classes; PilotNetPol"):
+        DAggerCallback(collect_decode="argmax").setup(trainer, PilotNetPolicy(), "fit")
+
+
 def test_env_workers_default_to_the_available_cores(monkeypatch):
     monkeypatch.setattr(rollout_module.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
     assert DAggerCallback().num_envs == 4

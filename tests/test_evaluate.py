@@ -135,8 +135,15 @@ def test_steering_decode_overrides_the_checkpoint_and_is_recorded(tmp_path, caps
         assert result["steering_decode"] == (decode or "expected")
     assert main(["--policy", "expert", "--steering_decode", "argmax", "--episodes", "1", "--no_progress"]) == 2
     assert "--steering_decode and --test_draws apply to a learner's checkpoint" in capsys.readouterr().err
-    result = evaluate(ckpt_path=str(tmp_path / "ff.ckpt"), episodes=1, max_episode_steps=5, progress=False,
-                      test_draws=3)  # fmt: skip
+    drawn = []  # the draws each act averaged over
+    original = FeedForwardPolicy._drawn_logits
+    FeedForwardPolicy._drawn_logits = lambda self, frames, draws: drawn.append(draws) or original(self, frames, draws)
+    try:
+        result = evaluate(ckpt_path=str(tmp_path / "ff.ckpt"), episodes=1, max_episode_steps=5, progress=False,
+                          test_draws=3)  # fmt: skip
+    finally:
+        FeedForwardPolicy._drawn_logits = original
     assert result["test_draws"] == 3 and len(result["episodes"]) == 1
+    assert drawn and set(drawn) == {3}  # every step of the episode acted on the average
     with pytest.raises(ValueError, match="--test_draws must be >= 0 and needs a classification policy's checkpoint"):
         evaluate(ckpt_path=str(tmp_path / "ff.ckpt"), episodes=1, max_episode_steps=5, progress=False, test_draws=-1)

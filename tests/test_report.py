@@ -220,3 +220,14 @@ def test_a_palette_some_seeds_lack_pools_the_runs_that_have_it():
     normal, green = row[2], row[2 + PALETTE_NAMES.index("green")]
     assert normal.startswith("800.0 [700.0, 900.0]") and normal.endswith("(4 ep, 4 laps)")
     assert green.startswith("500.0 [500.0, 500.0]") and green.endswith("(2 ep, 1 of 2 runs, 2 laps)")
+
+
+def test_best_checkpoint_labels_follow_the_round_best_ckpt_holds():
+    from dagger_lightning.report import RunData, best_checkpoint_labels
+
+    rounds = [{"round": float(i), "selection_score": score, "return_mean": score, "labels_total": 1000.0 * (i + 1)}
+              for i, score in enumerate([500.0, 920.0, 915.0])]  # fmt: skip
+    run = lambda rounds: RunData(Path("run"), "feedforward", "none", "DAgger", {"rounds": rounds}, None)  # noqa: E731
+    assert best_checkpoint_labels(run(rounds)) == 2000  # a history from before selected_round: the best score
+    kept = [{**r, "selected_round": 2.0 if r["round"] == 2 else r["round"]} for r in rounds]  # a margin kept round 2
+    assert best_checkpoint_labels(run(kept)) == 3000

@@ -48,7 +48,7 @@ from dagger_lightning.data.datamodule import AggregatedDataModule
 from dagger_lightning.envs import MAX_EPISODE_STEPS
 from dagger_lightning.envs.palettes import check_palettes
 from dagger_lightning.faults import crash_point
-from dagger_lightning.models.base import constructor_arguments, steering_read_as
+from dagger_lightning.models.base import constructor_arguments, reads_steering_classes, steering_read_as
 from dagger_lightning.runfolder import (
     BEST_CHECKPOINT,
     CHECKPOINT_DIRNAME,
@@ -249,9 +249,9 @@ class DAggerCallback(L.Callback):
         self.best_return = state_dict["best_return"]
         self.history = list(state_dict["history"])
         self.selected_round = state_dict.get("selected_round")
-        if self.selected_round is None:  # a checkpoint from before selection_margin: the best-scoring round
-            scored = [r for r in self.history if r.get("selection_score") == self.best_return]
-            self.selected_round = int(scored[-1]["round"]) if scored else None
+        if self.selected_round is None:  # a checkpoint from before selection_margin: the first best-scoring round
+            scored = [r for r in self.history if r.get("selection_score", r.get("return_mean")) == self.best_return]
+            self.selected_round = int(scored[0]["round"]) if scored else None
         self.epochs = list(state_dict.get("epochs", []))
         self.timings = dict(state_dict.get("timings", self.timings))
         stored = state_dict.get("method_name", self.method.name)  # older checkpoints do not say
@@ -312,16 +312,19 @@ class DAggerCallback(L.Callback):
         import wandb
 
         history = json.loads((Path(trainer.default_root_dir) / HISTORY_FILE).read_text())
+        kept = [r for r in history["rounds"] if r.get("round") == self.selected_round]
+        score = kept[0]["selection_score"] if kept else self.best_return  # the round best.ckpt holds
         for logger in loggers:
             artifact = wandb.Artifact(
                 f"policy-{logger.experiment.id}",
                 type="model",
-                description=f"{history['model']}: best validation score {self.best_return:.1f}",
+                description=f"{history['model']}: round {self.selected_round}, validation score {score:.1f}",
                 metadata={
                     "model": history["model"],
                     "hparams": history["hparams"],
                     "dagger": history["dagger"],
-                    "best_score": self.best_return,
+                    "best_score": score,
+                    "selected_round": self.selected_round,
                 },  # fmt: skip
             )
             artifact.add_file(str(best), name=BEST_CHECKPOINT)
@@ -357,7 +360,9 @@ class DAggerCallback(L.Callback):
                 "seed": self.seed,
                 "method": self.method.name,
                 "selection_margin": self.selection_margin,
-                "collect_decode": self.collect_decode or hparams.get("steering_decode"),  # None: a regression head
+                "collect_decode": (self.collect_decode or hparams.get("steering_decode"))
+                if reads_steering_classes(pl_module)
+                else None,  # fmt: skip
                 "devices": trainer.world_size,
             },
             "finished": len(self.history) >= self.rounds,
@@ -380,6 +385,11 @@ class DAggerCallback(L.Callback):
             return
         self._datamodule(trainer)
         self.method.check(pl_module)
+        if self.collect_decode is not None and not reads_steering_classes(pl_module):
+            raise ValueError(
+                f"--dagger.collect_decode {self.collect_decode} reads a steering head's classes; "
+                f"{type(pl_module).__name__} regresses its action and has none (leave collect_decode unset)."
+            )
         wanted = self.rounds * self.epochs_per_round
         current = trainer.fit_loop.max_epochs
         # Lightning has no public "was max_epochs set?": an unset one reads as its default,

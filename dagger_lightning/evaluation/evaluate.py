@@ -111,9 +111,9 @@ def evaluate(
                 part.hparams.steering_decode = steering_decode
         steering_decode = parts[-1].hparams.get("steering_decode")
         if test_draws:
-            from dagger_lightning.models.base import PolicyModule
+            from dagger_lightning.models.base import reads_steering_classes
 
-            if test_draws < 0 or any(type(part).act is not PolicyModule.act for part in parts):
+            if test_draws < 0 or not all(reads_steering_classes(part) for part in parts):
                 raise ValueError(
                     f"--test_draws must be >= 0 and needs a classification policy's checkpoint (not PilotNet); "
                     f"got {test_draws} for {type(parts[-1]).__name__}."

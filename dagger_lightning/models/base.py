@@ -70,21 +70,26 @@ def evaluating(module: torch.nn.Module):
 
 @contextmanager
 def steering_read_as(policy: torch.nn.Module, decode: str | None):
-    """``policy.act`` reads its steering head as ``decode`` inside the block (None: as it is)."""
+    """``policy.act`` reads its steering head as ``decode`` inside the block (None: as it is).
+
+    An attribute, not the hyperparameter: a checkpoint written inside the block records
+    the policy's own ``steering_decode``.
+    """
     if decode is None:
         yield
         return
     if decode not in STEERING_DECODES:
         raise ValueError(f"Unknown steering decode {decode!r}; valid: {', '.join(STEERING_DECODES)}.")
-    had, before = "steering_decode" in policy.hparams, policy.hparams.get("steering_decode")
-    policy.hparams.steering_decode = decode
+    before, policy.steering_override = policy.steering_override, decode
     try:
         yield
     finally:
-        if had:
-            policy.hparams.steering_decode = before
-        else:
-            del policy.hparams["steering_decode"]
+        policy.steering_override = before
+
+
+def reads_steering_classes(policy: torch.nn.Module) -> bool:
+    """Whether the policy acts through ``PolicyModule.act``'s steering classes (PilotNet regresses)."""
+    return isinstance(policy, PolicyModule) and type(policy).act is PolicyModule.act
 
 
 class PolicyModule(L.LightningModule):
@@ -116,7 +121,8 @@ class PolicyModule(L.LightningModule):
             style): each batch is augmented twice, and one minus the cosine similarity
             of the trunk's features of the two views is added to the loss, so that
             the trunk learns to ignore what the augmentations change. 0 (the default)
-            trains on one view; needs an augmentation and a one-head policy.
+            trains on one view; needs an augmentation and a one-head policy. Its
+            training steps call the trunk directly, so ``compile`` does not wrap them.
         normalize: input normalisation, ``fixed`` ((x - 0.5) / 0.25) or ``frame``
             (each frame's channels standardised by their own mean and std).
         steering_decode: how ``act`` turns the steering head into a command:
@@ -190,6 +196,7 @@ class PolicyModule(L.LightningModule):
         self.augmentation = build_augmentation(augment or ())
         # ``evaluate --test_draws K`` sets it: act on the mean over K random convolutions of each frame.
         self.test_draws = 0
+        self.steering_override: str | None = None  # ``steering_read_as`` sets it for a block
         if consistency < 0 or (consistency > 0 and (ensemble > 1 or not (len(self.augmentation) or jitter > 0))):
             raise ValueError(
                 f"consistency must be >= 0, and above 0 it needs an augmentation (--model.augment or jitter) "
@@ -340,11 +347,17 @@ class PolicyModule(L.LightningModule):
         logits = self(torch.cat([convolve(x) for _ in range(draws)]))
         return [head.log_softmax(dim=1).unflatten(0, (draws, len(x))).mean(dim=0) for head in logits]
 
+    @property
+    def steering_decode(self) -> str:
+        """How ``act`` reads the steering head now: ``steering_read_as``'s decode inside its
+        block, else the policy's own."""
+        return self.steering_override or self.hparams.get("steering_decode", "argmax")
+
     def _actions(self, logits: list[torch.Tensor]) -> np.ndarray:
         """One logit tensor per action head -> CarRacing actions, steering as ``steering_decode`` says."""
         labels = torch.stack([head.argmax(dim=1) for head in logits], dim=1)
         actions = self.action_set.decode(labels.cpu().numpy())
-        decode = self.hparams.get("steering_decode", "argmax")
+        decode = self.steering_decode
         if decode != "argmax":
             probabilities = logits[0].float().softmax(dim=1)
             if decode == "local":  # the most likely bucket and its two neighbours only

@@ -3,20 +3,20 @@
 # What makes it robust: half the training episodes under gymnasium's random colours (the
 # expert's labels ignore colour, so they stay right), each frame standardised by its own
 # channel statistics (normalize: frame), and kornia colour jitter with hue rotation.
+# DAgger's rollouts read the learner's steering as its most likely bucket (collect_decode:
+# argmax), so the expert labels the states an argmax learner drifts into; validation, test
+# and evaluate read it as its expected value (the model's steering_decode, the default).
 # The best checkpoint is chosen on 10 validation tracks per training palette.
-# Measured (2026-12-13, 2 cores, seed 0, one run; docs/results/robust.md): best.ckpt on test seeds,
-# `evaluate --ckpt_path runs/robust/checkpoints/best.ckpt --palette P --episodes 20 --seed 1000`
-# (40 episodes on normal): normal 917.8 (38/40 laps), green 918.1, purple 916.0, blue 910.7,
-# color 896.4, color3 912.1, random 872.4 (917.6 without its one road-coloured-like-grass draw).
-# Training seed 1 (2026-12-16, `--dagger.seed 1`, the same test seeds): normal 900.0 (31/40 laps),
-# green 914.1, purple 918.5, blue 912.3, color 905.4, color3 914.7, random 859.7; seeds 0 and 1
-# pooled (`python docs/results/robust/pooled.py 0 1`): normal 908.9 [886.7, 919.6], random 866.0.
-# The figures above read steering as argmax. With the default since, steering_decode: expected
-# (2026-12-16, seed 0, the same commands): normal 921.1 +- 9.9 (min 887.9, 38/40 laps), random
-# 837.6 +- 214.3 (14/20 laps; 880.8 without its one ambiguous draw); docs/results/robust.md.
-# Seeds 0-2 with expected (2026-12-18, `python docs/results/robust/pooled.py --decode expected 0 1 2`):
-# best.ckpt normal 916.8 [908.5, 921.8] (110/120 laps), last.ckpt 919.9 (115/120); random 802.1
-# [732.5, 863.8] (42/60); green 853.2, purple 918.4, blue 914.1, color 906.5, color3 902.8 (seeds 1-2).
+# Measured (2026-12-18, 2 cores, training seeds 0-2, fits of 19m05s-22m48s, the longest beside
+# short test runs; `bash docs/results/robust/collect-decoupled/run.sh S`, docs/results/robust.md):
+# best.ckpt on test seeds (`evaluate --ckpt_path .../best.ckpt --palette P --episodes 20 --seed 1000`,
+# 40 episodes on normal), pooled with `python docs/results/robust/pooled.py --variant collect-decoupled 0 1 2`:
+# normal 920.4 [918.4, 922.2] (116/120 laps), green 919.1, purple 909.9, blue 919.5, color 915.5,
+# color3 915.6, random 880.8 [836.8, 913.8] (50/60 laps); per seed on random 864.2, 889.1, 889.0.
+# last.ckpt on normal 919.2 (114/120). Against the same recipe collected with expected steering
+# (seeds 0-2, the same test tracks): random +78.7 [-0.6, +159.3], green +66.0 [+8.6, +140.5].
+# Earlier forms of the recipe (argmax throughout; expected throughout) and their figures are
+# in docs/results/robust.md.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:
@@ -38,6 +38,7 @@ dagger:
   palette: [normal, random]
   beta: exponential
   beta_decay: 0.3
+  collect_decode: argmax
   seed: 0
 trainer:
   default_root_dir: runs/robust

@@ -79,19 +79,25 @@ def test_records_keep_each_steps_reward_and_the_observation_after_the_last_step(
 
 def test_a_worker_that_dies_mid_rollout_is_one_error_not_a_hang():
     import signal
-    import threading
 
     from dagger_lightning.dagger.rollout import EnvWorkerDied
 
     envs = make_vector_env(2, "normal", 300)
     victim = envs.processes[1]
-    killer = threading.Timer(2.0, os.kill, (victim.pid, signal.SIGKILL))
-    killer.start()
+    # Killed when the first episode ends, while seeds remain for both workers: on a fast day a
+    # timer could fire after the last step.
+    killed = []
+
+    def kill(position, result):
+        if not killed:  # once: a reaped pid may be gone by the next episode's end
+            os.kill(victim.pid, signal.SIGKILL)
+            killed.append(position)
+
     try:
         with pytest.raises(EnvWorkerDied, match=rf"^An env worker process died mid-rollout: pid {victim.pid} \(exit"):
-            rollout(envs, [1, 2, 3, 4], policy=None, beta=1.0)
+            rollout(envs, [1, 2, 3, 4, 5, 6], policy=None, beta=1.0, on_episode=kill)
+        assert killed  # the worker died while the rollout still had episodes to drive
         # Every group's workers are ended, not only the dead one's: nothing is left to wait on.
         assert not any(p.is_alive() for p in envs.processes)
     finally:
-        killer.cancel()
         envs.close(terminate=True)

@@ -80,7 +80,7 @@ def test_consistency_loss_is_the_cosine_distance_of_two_views_features():
     assert distance > 0 and torch.isclose(distance, (1 - torch.nn.functional.cosine_similarity(a, b)).mean())
     assert policy._two_views(first, first.clone())[1].abs() < 1e-5  # one view twice: nothing to pull together
     views = iter([first, second])  # the training loss adds the weighted distance to the cross-entropy
-    policy.batch_frames = lambda batch, stage: next(views)
+    policy.augment = lambda frames: next(views)
     policy.log = lambda *args, **kwargs: None
     cross_entropy = sum(torch.nn.functional.cross_entropy(h, batch["labels"][:, i]) for i, h in enumerate(logits))
     assert torch.isclose(policy.model_step(batch, "train"), cross_entropy + 0.5 * distance, atol=1e-5)

@@ -48,6 +48,8 @@ STAGES = ("train", "val")
 # clamps 0.02 / 0.1 measured, 0.1 kept normal colours drivable).
 NORMALIZATIONS = ("fixed", "frame")
 _FRAME_MIN_STD = 0.1
+# netrand's test-time draws (``evaluate --test_draws``): a fresh filter each call, on every frame.
+_TEST_DRAW = RandomConvolution(p=1.0)
 
 
 @contextmanager
@@ -281,13 +283,19 @@ class PolicyModule(L.LightningModule):
                     nn.init.zeros_(m.bias)
 
     # -- inference -----------------------------------------------------------------
-    def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
-        """uint8 ``[B, H, W, 3]`` (env-native) or float ``[B, 3, H, W]`` in [0, 1] -> model input."""
+    def unit_frames(self, frames: torch.Tensor, resize: bool = True) -> torch.Tensor:
+        """uint8 ``[B, H, W, 3]`` (env-native) or float ``[B, 3, H, W]`` in [0, 1] -> float
+        ``[B, 3, H, W]`` in [0, 1], at the model's input size unless ``resize`` is False."""
         if frames.dtype == torch.uint8:
             frames = frames.permute(0, 3, 1, 2).float().div_(255.0)
         size = self.hparams.input_size
-        if frames.shape[-1] != size:
+        if resize and frames.shape[-1] != size:
             frames = F.interpolate(frames, size=(size, size), mode="area")
+        return frames
+
+    def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
+        """uint8 ``[B, H, W, 3]`` (env-native) or float ``[B, 3, H, W]`` in [0, 1] -> model input."""
+        frames = self.unit_frames(frames)
         if self.hparams.normalize == "frame":
             mean = frames.mean(dim=(2, 3), keepdim=True)
             std = frames.std(dim=(2, 3), keepdim=True).clamp_min(_FRAME_MIN_STD)
@@ -339,12 +347,8 @@ class PolicyModule(L.LightningModule):
     def _drawn_logits(self, frames: torch.Tensor, draws: int) -> list[torch.Tensor]:
         """Per action head, the mean log-probabilities over ``draws`` random convolutions of
         the frames (netrand's Monte Carlo test-time average, Lee et al. 2020), in one batch."""
-        x = frames.permute(0, 3, 1, 2).float().div_(255.0)
-        size = self.hparams.input_size
-        if x.shape[-1] != size:
-            x = F.interpolate(x, size=(size, size), mode="area")
-        convolve = RandomConvolution(p=1.0)
-        logits = self(torch.cat([convolve(x) for _ in range(draws)]))
+        x = self.unit_frames(frames)
+        logits = self(torch.cat([_TEST_DRAW(x) for _ in range(draws)]))
         return [head.log_softmax(dim=1).unflatten(0, (draws, len(x))).mean(dim=0) for head in logits]
 
     @property
@@ -401,19 +405,23 @@ class PolicyModule(L.LightningModule):
         Named augmentations run at the model's input size (resized first): at 48x48
         they cost a quarter of what they cost on the 96x96 frame.
         """
-        frames = batch["frames"].permute(0, 3, 1, 2).float().div_(255.0)
-        if stage != "train":
-            return frames
-        if len(self.augmentation) and frames.shape[-1] != self.hparams.input_size:
-            size = self.hparams.input_size
-            frames = F.interpolate(frames, size=(size, size), mode="area")
-        return self.augment(frames)
+        frames = self._unaugmented(batch, stage)
+        return self.augment(frames) if stage == "train" else frames
+
+    def _unaugmented(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
+        """``batch_frames`` before the augmentations (resized already where named ones will run)."""
+        return self.unit_frames(batch["frames"], resize=stage == "train" and len(self.augmentation) > 0)
 
     def log_loss(self, stage: str, loss: torch.Tensor) -> None:
         self.log(f"{stage}/loss", loss, on_step=stage == "train", on_epoch=True, prog_bar=True)
 
     def model_step(self, batch: dict[str, torch.Tensor], stage: str) -> torch.Tensor:
-        frames = self.batch_frames(batch, stage)
+        two_views = stage == "train" and self.hparams.get("consistency", 0.0) > 0
+        if two_views:  # two draws of the augmentations on frames converted once
+            clean = self._unaugmented(batch, stage)
+            frames, second = self.augment(clean), self.augment(clean)
+        else:
+            frames = self.batch_frames(batch, stage)
         labels = batch["labels"]
         loss = torch.zeros((), device=frames.device)
         if self.ensemble_size > 1:  # every head learns from the whole batch; the metrics judge their mean
@@ -422,8 +430,8 @@ class PolicyModule(L.LightningModule):
                 weight = self._class_weights(i, labels[:, i], stage)
                 loss = loss + sum(F.cross_entropy(m[i], labels[:, i], weight=weight) for m in members) / len(members)
             logits = _ensemble_mean(members)
-        elif stage == "train" and self.hparams.get("consistency", 0.0) > 0:
-            logits, distance = self._two_views(frames, self.batch_frames(batch, stage))
+        elif two_views:
+            logits, distance = self._two_views(frames, second)
             loss = loss + self.hparams.consistency * distance
             self.log("train/consistency", distance, on_step=False, on_epoch=True)
         else:

@@ -8,7 +8,7 @@
 # and evaluate read it as its expected value (the model's steering_decode, the default).
 # The best checkpoint is chosen on 10 validation tracks per training palette.
 # Measured (2026-12-18, 2 cores, training seeds 0-2, fits of 19m05s-22m48s, the longest beside
-# short test runs; `bash docs/results/robust/collect-decoupled/run.sh S`, docs/results/robust.md):
+# short test runs; `bash docs/results/robust/run_recipe.sh collect-decoupled S`, docs/results/robust.md):
 # best.ckpt on test seeds (`evaluate --ckpt_path .../best.ckpt --palette P --episodes 20 --seed 1000`,
 # 40 episodes on normal), pooled with `python docs/results/robust/pooled.py --variant collect-decoupled 0 1 2`:
 # normal 920.4 [918.4, 922.2] (116/120 laps), green 919.1, purple 909.9, blue 919.5, color 915.5,

@@ -3,8 +3,9 @@
 # resumable: a finished fit is kept, a cut one continues from last.ckpt, and an evaluation
 # already written is skipped.
 #   bash docs/results/robust/run_recipe.sh NAME SEED [FIT ARGUMENTS ...]
+#   bash docs/results/robust/run_recipe.sh collect-decoupled 0      # the recipe as committed
 #   bash docs/results/robust/run_recipe.sh netrand 0 --model.augment "[jitter, netrand]"
-# Writes docs/results/robust/NAME/seedSEED/: history.json, dev_best_{normal,random}.json
+# Writes docs/results/robust/NAME/seedSEED/: history.json, dev_{best,last}_{normal,random}.json
 # (development seeds 900000-900019), eval_best_PALETTE.json (test seeds from 1000: 40 on
 # normal, 20 on the others), eval_last_normal.json and wall_time.txt.
 # Run from the repository root (or a worktree of it); RUNS, OUT and PY may point elsewhere.
@@ -28,7 +29,9 @@ if ! grep -q '"finished": true' "$run/history.json" 2>/dev/null; then
   echo "fit $* (seed $s): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
 fi
 cp "$run/history.json" "$out/"
-for p in normal random; do evaluate "$run/checkpoints/best.ckpt" $p 20 900000 "$out/dev_best_$p.json"; done
+for c in best last; do  # development seeds: what decides
+  for p in normal random; do evaluate "$run/checkpoints/$c.ckpt" $p 20 900000 "$out/dev_${c}_$p.json"; done
+done
 evaluate "$run/checkpoints/best.ckpt" normal 40 1000 "$out/eval_best_normal.json"
 for p in random green purple blue color color3; do evaluate "$run/checkpoints/best.ckpt" $p 20 1000 "$out/eval_best_$p.json"; done
 evaluate "$run/checkpoints/last.ckpt" normal 40 1000 "$out/eval_last_normal.json"

@@ -39,6 +39,7 @@ dagger:
   beta: exponential
   beta_decay: 0.3
   collect_decode: argmax
+  validate_from: 2  # rounds 0 and 1 (the demonstration and the first mixture) were never the best
   seed: 0
 trainer:
   default_root_dir: runs/robust

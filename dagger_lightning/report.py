@@ -214,7 +214,7 @@ def table_2(runs: list[RunData]) -> list[str]:
             group = [r for r in l2 if r.architecture == arch]
             per_epoch = [[e for e in r.history.get("epochs", []) if int(e["round"]) == i] for r in group]
             last = [e[-1] for e in per_epoch if e]
-            returns = [r.history["rounds"][i]["return_mean"] for r in group if len(r.history.get("rounds", [])) > i]
+            returns = [r.history["rounds"][i].get("return_mean") for r in group if len(r.history.get("rounds", [])) > i]
             row += [
                 _cell([e.get("val_loss") for e in last]),
                 _cell([e.get("val_acc_steer") for e in last], percent=True),
@@ -353,9 +353,14 @@ def best_checkpoint_labels(run: RunData) -> int:
     if "selected_round" in rounds[-1]:
         best = next(h for h in rounds if int(h["round"]) == int(rounds[-1]["selected_round"]))
     else:
-        scores = [h.get("selection_score", h["return_mean"]) for h in rounds]
+        scores = [h.get("selection_score", h.get("return_mean", -np.inf)) for h in rounds]
         best = rounds[int(np.argmax(scores))]  # the first of equal scores: a tie does not replace best.ckpt
     return int(best.get("labels_total", best.get("dataset_size", 0)))
+
+
+def _validated(run: RunData) -> list[dict]:
+    """The run's history records of the rounds it validated (all but those before --dagger.validate_from)."""
+    return [h for h in run.history.get("rounds", []) if "return_mean" in h]
 
 
 def _normal_episodes(run: RunData) -> list[dict] | None:
@@ -437,7 +442,7 @@ def _plots(runs: list[RunData], output: Path) -> list[str]:
 
     fig, ax = plt.subplots(figsize=(6.5, 4))
     for r in plain + [r for r in runs if r.method == "BC"]:
-        rounds = r.history.get("rounds", [])
+        rounds = _validated(r)
         x = [h["round"] for h in rounds]
         mean = np.array([h["return_mean"] for h in rounds])
         std = np.array([h["return_std"] for h in rounds])
@@ -455,7 +460,7 @@ def _plots(runs: list[RunData], output: Path) -> list[str]:
     pairs = [(a, group) for a, group in pairs if {r.method for r in group} >= {"DAgger", "BC"}]
     if pairs:
         fig, ax = plt.subplots(figsize=(6.5, 4))
-        tested = all(len(_test_returns(r)) == len(r.history.get("rounds", [])) > 0 for _, group in pairs for r in group)
+        tested = all(len(_test_returns(r)) == len(_validated(r)) > 0 for _, group in pairs for r in group)
         for arch, group in pairs:
             for method in ("DAgger", "BC"):
                 runs_of = [r for r in group if r.method == method]
@@ -503,6 +508,8 @@ def _labels_curve(runs: list[RunData], tested: bool):
     x, y, low, high = [], [], [], []
     for i in range(depth):
         records = [r.history["rounds"][i] for r in runs]
+        if not all("return_mean" in h for h in records):  # a round before --dagger.validate_from
+            continue
         x.append(np.mean([h.get("labels_total", h.get("dataset_size", i)) for h in records]))
         per_run = [_test_returns(r)[i] for r in runs] if tested else [[h["return_mean"]] for h in records]
         ci = interval(per_run, mean)
@@ -517,7 +524,7 @@ def _label_efficiency_plot(runs: list[RunData], output: Path, plt) -> Path:
     the best checkpoint's test return (mean ± std) as a star at the labels it trained on."""
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for r in sorted(runs, key=lambda r: (_method_rank(r), r.folder.name)):
-        rounds = r.history.get("rounds", [])
+        rounds = _validated(r)
         x = [h.get("labels_total", h.get("dataset_size", np.nan)) for h in rounds]
         (line,) = ax.plot(x, [h["return_mean"] for h in rounds], marker="o", label=f"{r.method} ({r.folder.name})")
         episodes = _normal_episodes(r)

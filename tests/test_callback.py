@@ -122,3 +122,32 @@ class _Stop:
 
     def close(self):
         pass
+
+
+def test_rounds_before_validate_from_are_recorded_but_not_validated(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from dagger_lightning.data.datamodule import AggregatedDataModule
+    from dagger_lightning.data.store import AggregateStore
+
+    datamodule = AggregatedDataModule()
+    datamodule.store = AggregateStore(tmp_path / "data")
+    trainer = SimpleNamespace(datamodule=datamodule)
+    callback = DAggerCallback(rounds=3, validate_from=2)
+    validated = []
+    monkeypatch.setattr(callback, "_validate", lambda trainer, module, i: validated.append(i))
+    monkeypatch.setattr(callback, "_write_history", lambda trainer, module: None)
+    callback.labels = {0: {"labels": 100, "expert_steps": 100}, 1: {"labels": 50, "expert_steps": 20}}
+    for i in range(3):
+        callback.end_of_round(trainer, None, i)  # collected_rounds 0: no next round is collected here
+    assert validated == [2]
+    assert callback.history == [
+        {"round": 0.0, "beta": 1.0, "dataset_size": 0.0, "labels_total": 100.0},
+        {"round": 1.0, "beta": 0.0, "dataset_size": 0.0, "labels_total": 150.0},
+    ]  # labels, no return; round 2's record is _validate's
+    assert callback.best_return == float("-inf") and callback.selected_round is None
+    assert DAggerCallback(rounds=3).validate_from == 0
+    with pytest.raises(ValueError, match=r"validate_from must be below --dagger.rounds \(3\), got 3"):
+        DAggerCallback(rounds=3, validate_from=3)
+    with pytest.raises(ValueError, match="validate_from must be at least 0, got -1"):
+        DAggerCallback(validate_from=-1)

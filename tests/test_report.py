@@ -231,3 +231,24 @@ def test_best_checkpoint_labels_follow_the_round_best_ckpt_holds():
     assert best_checkpoint_labels(run(rounds)) == 2000  # a history from before selected_round: the best score
     kept = [{**r, "selected_round": 2.0 if r["round"] == 2 else r["round"]} for r in rounds]  # a margin kept round 2
     assert best_checkpoint_labels(run(kept)) == 3000
+
+
+def test_rounds_before_validate_from_have_no_return_and_the_report_skips_them(swept, tmp_path):
+    """A run with --dagger.validate_from 1: round 0's record holds its labels but no return; every
+    table and graph still renders, and the curves start at the first validated round."""
+    output, _ = swept
+    for name in ("feedforward-none", "feedforward-none-bc"):
+        shutil.copytree(output / name, tmp_path / "runs" / name)
+        history = json.loads((tmp_path / "runs" / name / "history.json").read_text())
+        history["rounds"][0] = {k: history["rounds"][0][k] for k in ("round", "beta", "dataset_size", "labels_total")}
+        history["rounds"][1]["selected_round"] = 1.0  # the first validated round is the first kept
+        history["test_returns"] = [{"round": 1, "returns": [300.0]}]
+        (tmp_path / "runs" / name / "history.json").write_text(json.dumps(history))
+    assert report_main([str(tmp_path / "runs"), "--output", str(tmp_path / "out")]) == 0
+    from dagger_lightning.report import _labels_curve, best_checkpoint_labels, collect_runs
+
+    runs = collect_runs([tmp_path / "runs"])
+    x, y, _, _ = _labels_curve([r for r in runs if r.method == "DAgger"], tested=True)
+    assert y == [pytest.approx(300.0)] and x == [runs[0].history["rounds"][1]["labels_total"]]
+    assert all(best_checkpoint_labels(r) == r.history["rounds"][1]["labels_total"] for r in runs)
+    assert (tmp_path / "out" / "return_vs_round.png").stat().st_size > 5000

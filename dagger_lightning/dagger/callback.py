@@ -112,6 +112,10 @@ class DAggerCallback(L.Callback):
             ``validation_episodes`` tracks (default: the training palettes). The best
             checkpoint is the one with the highest mean of the per-palette mean returns
             (the selection score), or see ``selection_margin``.
+        validate_from: the first round validated (default 0: every round). Earlier rounds'
+            policies are neither driven on the validation tracks nor kept as best.ckpt; their
+            history records hold the labels but no return. A recipe whose first rounds are
+            never the best (a beta-1 demonstration, say) saves their validation time.
         selection_margin: a round replaces best.ckpt when its selection score is within
             this many points of the best score so far, not only above it: among rounds the
             validation tracks cannot tell apart, the latest (trained on the most of D)
@@ -171,13 +175,20 @@ class DAggerCallback(L.Callback):
         smile_alpha: float = SMILE_ALPHA,
         collect_decode: str | None = None,
         selection_margin: float = 0.0,
+        validate_from: int = 0,
         test_episodes: int = 0,
     ) -> None:
         super().__init__()
         _check_at_least(1, epochs_per_round=epochs_per_round, episodes_per_round=episodes_per_round,
                         max_episode_steps=max_episode_steps, validation_episodes=validation_episodes,
                         num_envs=default_num_envs(num_envs))  # fmt: skip
-        _check_at_least(0, seed=seed, test_episodes=test_episodes)
+        _check_at_least(0, seed=seed, test_episodes=test_episodes, validate_from=validate_from)
+        if validate_from >= rounds:
+            raise ValueError(
+                f"--dagger.validate_from must be below --dagger.rounds ({rounds}), got {validate_from}: "
+                "no round would be validated, so there would be no best.ckpt."
+            )
+        self.validate_from = validate_from
         if not selection_margin >= 0:
             raise ValueError(
                 f"--dagger.selection_margin must be at least 0 (points of return), got {selection_margin}."
@@ -360,6 +371,7 @@ class DAggerCallback(L.Callback):
                 "seed": self.seed,
                 "method": self.method.name,
                 "selection_margin": self.selection_margin,
+                "validate_from": self.validate_from,
                 "collect_decode": (self.collect_decode or hparams.get("steering_decode"))
                 if reads_steering_classes(pl_module)
                 else None,  # fmt: skip
@@ -455,7 +467,10 @@ class DAggerCallback(L.Callback):
            the loaders reload D_{i+1} before the next epoch. (Under ``--dagger.method``
            the method's rule says who drives and which states the expert labels.)
         """
-        self._validate(trainer, pl_module, i)
+        if i >= self.validate_from:
+            self._validate(trainer, pl_module, i)
+        else:
+            self.history.append({k.split("/")[1]: float(v) for k, v in self._round_record(trainer, i).items()})
         self._write_history(trainer, pl_module)  # before the rollouts, which a kill may cut short
         if i + 1 < self.rounds and self.collected_rounds == i + 1:
             self._next_round(trainer, pl_module, i + 1)
@@ -599,8 +614,7 @@ class DAggerCallback(L.Callback):
             self.best_return = max(score, self.best_return)
             self.selected_round = round_index
         record = {
-            "dagger/round": round_index,
-            "dagger/beta": self.schedule(round_index),
+            **self._round_record(trainer, round_index),
             "dagger/return_mean": stats["return_mean"],
             "dagger/return_std": stats["return_std"],
             "dagger/return_min": stats["return_min"],
@@ -608,9 +622,6 @@ class DAggerCallback(L.Callback):
             "dagger/expert_agreement_val": stats["expert_agreement"],
             "dagger/selection_score": score,
             "dagger/best_return": self.best_return,
-            "dagger/dataset_size": len(self._datamodule(trainer).store),
-            # The expert labels pi_i has trained on: the x axis of label efficiency.
-            "dagger/labels_total": sum(v["labels"] for r, v in self.labels.items() if r <= round_index),
         }
         if self.selected_round is not None:
             record["dagger/selected_round"] = self.selected_round
@@ -631,6 +642,16 @@ class DAggerCallback(L.Callback):
             f"+- {stats['return_std']:.1f} (min {stats['return_min']:.1f}) over "
             f"{len(results)} episodes ({by_palette}){' - kept as best.ckpt' if improved else ''}."
         )
+
+    def _round_record(self, trainer: L.Trainer, round_index: int) -> dict[str, float]:
+        """What every round's history record holds, validated or not."""
+        return {
+            "dagger/round": round_index,
+            "dagger/beta": self.schedule(round_index),
+            "dagger/dataset_size": len(self._datamodule(trainer).store),
+            # The expert labels pi_i has trained on: the x axis of label efficiency.
+            "dagger/labels_total": sum(v["labels"] for r, v in self.labels.items() if r <= round_index),
+        }
 
     def _test(self, trainer: L.Trainer, learner, round_index: int) -> float:
         """pi_i on the test seeds: a point of the labels-vs-return curve, never a selection criterion."""

@@ -6,7 +6,10 @@
 # DAgger's rollouts read the learner's steering as its most likely bucket (collect_decode:
 # argmax), so the expert labels the states an argmax learner drifts into; validation, test
 # and evaluate read it as its expected value (the model's steering_decode, the default).
-# The best checkpoint is chosen on 10 validation tracks per training palette.
+# The best checkpoint is chosen on 10 validation tracks per training palette, from round 2 on.
+# Budget (2026-12-18, 2 cores, seed 0, `DEV=0 LAST=0 bash docs/results/robust/run_recipe.sh
+# validate-from-2 0`): fit 12m31s + test evaluation 8m22s (160 episodes) = 20m53s; bit-identical
+# to the seed-0 run below, which validated every round (~25 min at that hour's slower speed).
 # Measured (2026-12-18, 2 cores, training seeds 0-2, fits of 19m05s-22m48s, the longest beside
 # short test runs; `bash docs/results/robust/run_recipe.sh collect-decoupled S`, docs/results/robust.md):
 # best.ckpt on test seeds (`evaluate --ckpt_path .../best.ckpt --palette P --episodes 20 --seed 1000`,

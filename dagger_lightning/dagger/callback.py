@@ -183,18 +183,18 @@ class DAggerCallback(L.Callback):
                         max_episode_steps=max_episode_steps, validation_episodes=validation_episodes,
                         num_envs=default_num_envs(num_envs))  # fmt: skip
         _check_at_least(0, seed=seed, test_episodes=test_episodes, validate_from=validate_from)
-        if validate_from >= rounds:
-            raise ValueError(
-                f"--dagger.validate_from must be below --dagger.rounds ({rounds}), got {validate_from}: "
-                "no round would be validated, so there would be no best.ckpt."
-            )
-        self.validate_from = validate_from
         if not selection_margin >= 0:
             raise ValueError(
                 f"--dagger.selection_margin must be at least 0 (points of return), got {selection_margin}."
             )
         self.selection_margin = float(selection_margin)
         self.schedule = BetaSchedule(beta, rounds, beta_value, beta_decay)
+        if validate_from >= rounds:  # after the schedule, which checks rounds itself
+            raise ValueError(
+                f"--dagger.validate_from must be below --dagger.rounds ({rounds}), got {validate_from}: "
+                "no round would be validated, so there would be no best.ckpt."
+            )
+        self.validate_from = validate_from
         self.rounds = rounds
         self.epochs_per_round = epochs_per_round
         self.episodes_per_round = episodes_per_round

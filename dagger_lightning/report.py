@@ -358,9 +358,14 @@ def best_checkpoint_labels(run: RunData) -> int:
     return int(best.get("labels_total", best.get("dataset_size", 0)))
 
 
+def _was_validated(record: dict) -> bool:
+    """Whether a round's history record has a validation return (rounds before --dagger.validate_from have none)."""
+    return "return_mean" in record
+
+
 def _validated(run: RunData) -> list[dict]:
-    """The run's history records of the rounds it validated (all but those before --dagger.validate_from)."""
-    return [h for h in run.history.get("rounds", []) if "return_mean" in h]
+    """The run's history records of the rounds it validated."""
+    return [h for h in run.history.get("rounds", []) if _was_validated(h)]
 
 
 def _normal_episodes(run: RunData) -> list[dict] | None:
@@ -508,7 +513,7 @@ def _labels_curve(runs: list[RunData], tested: bool):
     x, y, low, high = [], [], [], []
     for i in range(depth):
         records = [r.history["rounds"][i] for r in runs]
-        if not all("return_mean" in h for h in records):  # a round before --dagger.validate_from
+        if not all(map(_was_validated, records)):
             continue
         x.append(np.mean([h.get("labels_total", h.get("dataset_size", i)) for h in records]))
         per_run = [_test_returns(r)[i] for r in runs] if tested else [[h["return_mean"]] for h in records]

@@ -470,7 +470,7 @@ class DAggerCallback(L.Callback):
         if i >= self.validate_from:
             self._validate(trainer, pl_module, i)
         else:
-            self.history.append({k.split("/")[1]: float(v) for k, v in self._round_record(trainer, i).items()})
+            self._append_history(self._round_record(trainer, i))
         self._write_history(trainer, pl_module)  # before the rollouts, which a kill may cut short
         if i + 1 < self.rounds and self.collected_rounds == i + 1:
             self._next_round(trainer, pl_module, i + 1)
@@ -630,7 +630,7 @@ class DAggerCallback(L.Callback):
                 record[f"dagger/return_{palette}"] = palette_mean
         if self.test_episodes:
             record["dagger/test_return_mean"] = self._test(trainer, learner, round_index)
-        self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
+        self._append_history(record)
         self._log(trainer, record)
         if improved:
             trainer.save_checkpoint(self.checkpoint_dir(trainer) / BEST_CHECKPOINT, weights_only=False)
@@ -652,6 +652,10 @@ class DAggerCallback(L.Callback):
             # The expert labels pi_i has trained on: the x axis of label efficiency.
             "dagger/labels_total": sum(v["labels"] for r, v in self.labels.items() if r <= round_index),
         }
+
+    def _append_history(self, record: dict[str, float]) -> None:
+        """A round's logged record as its history entry: the names without ``dagger/``, as floats."""
+        self.history.append({k.split("/")[1]: float(v) for k, v in record.items()})
 
     def _test(self, trainer: L.Trainer, learner, round_index: int) -> float:
         """pi_i on the test seeds: a point of the labels-vs-return curve, never a selection criterion."""

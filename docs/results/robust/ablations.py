@@ -12,8 +12,6 @@ import json
 import re
 from pathlib import Path
 
-import numpy as np
-
 from dagger_lightning import report
 from dagger_lightning.envs import PALETTE_NAMES
 
@@ -22,12 +20,13 @@ PALETTES = ("normal", *(p for p in PALETTE_NAMES if p != "normal"))
 
 
 def cell(path: Path) -> str:
+    """An ``evaluate --output`` file's own summary."""
     if not path.is_file():
         return "—"
-    episodes = json.loads(path.read_text())["episodes"]
-    returns = np.array([e["return"] for e in episodes])
-    laps = sum(e["lap_finished"] for e in episodes)
-    return f"{returns.mean():.1f} ± {returns.std():.1f} ({returns.min():.0f}, {laps}/{len(returns)})"
+    e = json.loads(path.read_text())
+    episodes = len(e["episodes"])
+    return (f"{e['mean_return']:.1f} ± {e['std_return']:.1f} ({e['min_return']:.0f}, "
+            f"{round(e['lap_rate'] * episodes)}/{episodes})")  # fmt: skip
 
 
 def fit_seconds(folder: Path) -> str:
@@ -40,9 +39,10 @@ def fit_seconds(folder: Path) -> str:
 def row(run: str) -> list[str]:
     name, seed = run.split("/")
     folder = HERE / name / f"seed{seed}"
-    history = report.load_run(folder).history
-    collected = history["rounds"][-1].get("labels_total", history["rounds"][-1].get("dataset_size", 0))
-    labels = f"{report.best_checkpoint_labels(report.load_run(folder)):,} / {int(collected):,}"
+    run_data = report.load_run(folder)
+    last = run_data.history["rounds"][-1]
+    collected = int(last.get("labels_total", last.get("dataset_size", 0)))
+    labels = f"{report.best_checkpoint_labels(run_data):,} / {collected:,}"
     return [f"{name} (seed {seed})", *(cell(folder / f"eval_best_{p}.json") for p in PALETTES),
             fit_seconds(folder), labels]  # fmt: skip
 

@@ -1,13 +1,20 @@
-# The README's main job: DAgger on CarRacing on 2 CPU cores in under 15 minutes.
+# The README's main job: DAgger on CarRacing on 2 CPU cores, trained on normal colours.
 # python -m dagger_lightning fit --config configs/quickstart.yaml
-# Measured (2 cores, 2026-12-13): fit + evaluate 12m28s, best checkpoint 917.7 +- 11.1
-# (min 878.4, 19/20 laps) over test seeds 1000-1019; validation return 918-924 from round 1 on.
-# Again (2026-12-14, seed 0, the same fit and `evaluate --episodes 40 --seed 1000`): 877.6 +- 148.0
-# (min 260.6, 36/40 laps) over test seeds 1000-1039; validation 923-925 from round 2 on. Seed 1
-# (--dagger.seed 1): 919.5 +- 11.7 (min 888.8, 36/40 laps). Seed 2 (2026-12-16): 883.6 +- 108.6
-# (min 443.9, 32/40 laps). Over seeds 0-2: 893.6 +- 22.6 (std of the three means).
-# All of these read steering as argmax; the default since 2026-12-16 is steering_decode: expected,
-# not yet re-measured here (seed 2's weights read that way: docs/design.md, dev seeds 880.6 -> 894.9).
+# configs/robust.yaml on normal colours only (the paper's protocol), with netrand (a fresh random
+# 3x3 convolution on half of each training batch's frames) for its colour jitter: each frame
+# standardised by its own channel statistics, rollouts collected with argmax steering and
+# validated/tested with the expected one, best.ckpt from round 2 on.
+# Measured (2026-12-18, 2 cores, `fit --config configs/robust.yaml --dagger.seed S --dagger.palette
+# normal --model.augment "[netrand]"`, the same settings to the digit; docs/results/robust/netrand-only/):
+# fits of 7m35s-8m01s; best.ckpt on test seeds 1000-1039 (`evaluate --episodes 40 --seed 1000`):
+# seed 0 920.5 +- 8.7 (min 894.6, 39/40 laps), seed 1 921.0 +- 10.1 (min 890.5, 39/40), seed 2
+# 909.9 +- 49.7 (min 616.4, 34/40): 917.2 +- 6.3 over seeds 0-2 (std of the three means), 1 of 120
+# episodes under 700; pooled 917.2 [907.9, 922.0] (`python docs/results/robust/pooled.py
+# --variant netrand-only 0 1 2`). Seed 0 zero-shot: green 921.0, purple 922.2, blue 919.0,
+# color3 917.2, random 673.1 (845.7 with `evaluate --test_draws 4`).
+# Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
+# docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
+# 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:
@@ -16,6 +23,8 @@ model:
     steering_buckets: 11
     gas: 0.5
     brake: 0.4
+    normalize: frame
+    augment: [netrand]
 data:
   batch_size: 64
   val_every: 10
@@ -26,6 +35,8 @@ dagger:
   validation_episodes: 10
   beta: exponential
   beta_decay: 0.3  # beta 1, 0.3, 0.09, ...: the learner drives from round 1 on
+  collect_decode: argmax
+  validate_from: 2
   seed: 0
 trainer:
   default_root_dir: runs/quickstart

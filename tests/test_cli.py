@@ -29,7 +29,11 @@ def fit(tmp_path, *flags):
             "Unknown dagger.method 'q-dagger'; valid: dagger, hg-dagger, ensemble-dagger",
         ),
         (["--dagger.method", "ensemble-dagger"], "needs a policy with several heads; set --model.ensemble 5"),
-        (["--dagger.method", "forward-training", "--dagger.rounds", "1"], "forward-training needs at least 2 rounds"),
+        (
+            ["--dagger.method", "forward-training", "--dagger.rounds", "1", "--dagger.validate_from", "0"],
+            "forward-training needs at least 2 rounds",
+        ),
+        (["--dagger.rounds", "2"], "--dagger.validate_from must be below --dagger.rounds (2), got 2"),
     ],
 )
 def test_bad_fit_input(tmp_path, flags, message):

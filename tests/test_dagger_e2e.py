@@ -23,6 +23,11 @@ TINY = [
     "--dagger.num_envs", "1",
     "--dagger.beta", "exponential",
     "--dagger.beta_decay", "0.5",
+    "--dagger.validate_from", "0",  # the quickstart validates from round 2; these runs have 2 rounds
+    # The quickstart trains with netrand, but a resumed augmented run is not yet bit-identical to an
+    # uninterrupted one (the augmentations draw from torch's global generator; docs/design.md), so
+    # these resume tests run without augmentation, as the quickstart did when they were written.
+    "--model.augment", "[]",
     "--data.val_every", "2",
     "--trainer.enable_progress_bar", "false",
 ]  # fmt: skip
@@ -299,7 +304,7 @@ def test_smile_survives_sigkill_and_counts_its_labels(tmp_path):
     # Round 2 mixes the expert with the learners collected in rounds 1 and 2; round 1's
     # snapshot lives in the callback's state, so a kill in round 2 must not lose it.
     smile = ["--dagger.method", "smile", "--dagger.rounds", "3", "--dagger.max_episode_steps", "80",
-             "--dagger.test_episodes", "1"]  # fmt: skip
+             "--dagger.test_episodes", "1", "--dagger.collect_decode", "null"]  # fmt: skip
     fit(tmp_path / "reference", *smile)
     # Commits: round 0's episodes (1, 2), round 1's (3, 4), round 2's first (5).
     names = _killed_fit(tmp_path / "run", "episode-committed:5", *smile)
@@ -327,7 +332,7 @@ def test_forward_training_labels_one_segment_a_round_survives_sigkill_and_evalua
     # 3 rounds of 60 steps: segments of 20. Round 0 is the demonstration; round r labels steps
     # [20r, 20r + 20) and its episodes end there. Segment 0's network is frozen in round 1's state.
     forward = ["--dagger.method", "forward-training", "--dagger.rounds", "3", "--dagger.max_episode_steps", "60",
-               "--dagger.test_episodes", "1"]  # fmt: skip
+               "--dagger.test_episodes", "1", "--dagger.collect_decode", "null"]  # fmt: skip
     fit(tmp_path / "reference", *forward)
     names = _killed_fit(tmp_path / "run", "episode-committed:5", *forward)
     assert names[-1] == "r002-k00-e0000" and len(names) == 5
@@ -432,7 +437,8 @@ def test_behaviour_cloning_from_a_minari_dataset(run, minari_home, tmp_path):
     export_run(run, "dagger_lightning/bc-v0", progress=False)
     root = tmp_path / "bc"
     done = _cli("fit", "--config", "configs/quickstart.yaml", "--data.minari_dataset", "dagger_lightning/bc-v0",
-                "--dagger.rounds", "1", "--dagger.epochs_per_round", "1", "--dagger.validation_episodes", "1",
+                "--dagger.rounds", "1", "--dagger.validate_from", "0", "--dagger.epochs_per_round", "1",
+                "--dagger.validation_episodes", "1",
                 "--dagger.max_episode_steps", "60", "--dagger.num_envs", "1", "--trainer.enable_progress_bar",
                 "false", "--trainer.default_root_dir", str(root))  # fmt: skip
     assert done.returncode == 0, done.stderr[-3000:]

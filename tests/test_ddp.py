@@ -13,7 +13,8 @@ def test_two_rank_round(tmp_path):
         "--trainer.default_root_dir", str(tmp_path),
         "--trainer.accelerator", "cpu", "--trainer.devices", "2", "--trainer.strategy", "ddp",
         "--trainer.logger", "false", "--trainer.enable_progress_bar", "false",
-        "--dagger.rounds", "1", "--dagger.epochs_per_round", "1", "--dagger.episodes_per_round", "2",
+        "--dagger.rounds", "1", "--dagger.validate_from", "0", "--dagger.epochs_per_round", "1",
+        "--dagger.episodes_per_round", "2",
         "--dagger.max_episode_steps", "60", "--dagger.validation_episodes", "1", "--dagger.num_envs", "1",
         "--data.val_every", "2",
     ]  # fmt: skip

@@ -42,6 +42,22 @@ def test_augmentation_runs_in_training_only(name):
     assert all(torch.equal(a, b) for a, b in zip(first, second))
 
 
+def test_training_draws_depend_on_the_run_seed_and_view_not_on_the_global_generator():
+    policy = FeedForwardPolicy(augment=["jitter", "netrand", "shift"], jitter=0.2)
+    clean = policy.unit_frames(_batch()["frames"], resize=True)
+    torch.manual_seed(1)
+    first = policy.augment(clean)
+    after = torch.get_rng_state()
+    torch.manual_seed(2)  # whatever ran before (a resume, a validation, a loader) does not matter
+    assert torch.equal(policy.augment(clean), first)
+    torch.manual_seed(1)
+    policy.augment(clean)
+    assert torch.equal(torch.get_rng_state(), after)  # and the global generator is left as it was
+    assert not torch.equal(policy.augment(clean, view=1), first)  # the consistency loss's second view
+    policy.augmentation_seed = 1
+    assert not torch.equal(policy.augment(clean), first)
+
+
 def test_unknown_or_repeated_augmentation_is_refused_in_one_sentence():
     with pytest.raises(ValueError, match="'cutout'; valid augmentations: jitter, grayscale, netrand, shift"):
         FeedForwardPolicy(augment=["cutout"])
@@ -72,15 +88,16 @@ def test_consistency_loss_is_the_cosine_distance_of_two_views_features():
     torch.manual_seed(0)
     policy = FeedForwardPolicy(augment=["netrand"], consistency=0.5)
     batch = _batch(8)
-    first, second = policy.batch_frames(batch, "train"), policy.batch_frames(batch, "train")
-    assert not torch.equal(first, second)  # two draws of the augmentations
+    clean = policy.unit_frames(batch["frames"], resize=True)
+    first, second = policy.augment(clean), policy.augment(clean, view=1)
+    assert not torch.equal(first, second)  # two draws of the augmentations, one per view
     logits, distance = policy._two_views(first, second)
     assert all(torch.allclose(a, b, atol=1e-5) for a, b in zip(logits, policy(first)))  # the first view's logits
     a, b = policy.features(policy.preprocess(first)), policy.features(policy.preprocess(second))
     assert distance > 0 and torch.isclose(distance, (1 - torch.nn.functional.cosine_similarity(a, b)).mean())
     assert policy._two_views(first, first.clone())[1].abs() < 1e-5  # one view twice: nothing to pull together
     views = iter([first, second])  # the training loss adds the weighted distance to the cross-entropy
-    policy.augment = lambda frames: next(views)
+    policy.augment = lambda frames, view=0: next(views)
     policy.log = lambda *args, **kwargs: None
     cross_entropy = sum(torch.nn.functional.cross_entropy(h, batch["labels"][:, i]) for i, h in enumerate(logits))
     assert torch.isclose(policy.model_step(batch, "train"), cross_entropy + 0.5 * distance, atol=1e-5)

@@ -24,10 +24,6 @@ TINY = [
     "--dagger.beta", "exponential",
     "--dagger.beta_decay", "0.5",
     "--dagger.validate_from", "0",  # the quickstart validates from round 2; these runs have 2 rounds
-    # The quickstart trains with netrand, but a resumed augmented run is not yet bit-identical to an
-    # uninterrupted one (the augmentations draw from torch's global generator; docs/design.md), so
-    # these resume tests run without augmentation, as the quickstart did when they were written.
-    "--model.augment", "[]",
     "--data.val_every", "2",
     "--trainer.enable_progress_bar", "false",
 ]  # fmt: skip

@@ -397,6 +397,8 @@ class DAggerCallback(L.Callback):
             return
         self._datamodule(trainer)
         self.method.check(pl_module)
+        if hasattr(pl_module, "augmentation_seed"):  # PolicyModule's augmentations draw from the run's seed
+            pl_module.augmentation_seed = self.seed
         if self.collect_decode is not None and not reads_steering_classes(pl_module):
             raise ValueError(
                 f"--dagger.collect_decode {self.collect_decode} reads a steering head's classes; "

@@ -196,6 +196,9 @@ class PolicyModule(L.LightningModule):
         if steering_decode not in STEERING_DECODES:
             raise ValueError(f"Unknown steering_decode {steering_decode!r}; valid: {', '.join(STEERING_DECODES)}.")
         self.augmentation = build_augmentation(augment or ())
+        # The augmentations' draws come from (augmentation_seed, step, rank, view) alone, so a
+        # resumed run draws what the uninterrupted one drew; the DAgger callback sets the run's seed.
+        self.augmentation_seed = 0
         # ``evaluate --test_draws K`` sets it: act on the mean over K random convolutions of each frame.
         self.test_draws = 0
         self.steering_override: str | None = None  # ``steering_read_as`` sets it for a block
@@ -385,9 +388,21 @@ class PolicyModule(L.LightningModule):
         return self._actions(_ensemble_mean(members)), doubt
 
     # -- training ------------------------------------------------------------------
-    def augment(self, frames: torch.Tensor) -> torch.Tensor:
-        """Training augmentation of float frames in [0, 1]: ``jitter``, then the named ``augment`` list."""
-        return self.augmentation(self._jitter(frames))
+    def augment(self, frames: torch.Tensor, view: int = 0) -> torch.Tensor:
+        """Training augmentation of float frames in [0, 1]: ``jitter``, then the named ``augment`` list.
+
+        kornia and the jitter draw from torch's global generator; here it is forked and
+        seeded from the run's seed, the optimiser step, the rank and the view, so the
+        draws depend on nothing that ran before (a resume, a validation, a loader).
+        """
+        if self.hparams.jitter <= 0 and len(self.augmentation) == 0:
+            return frames
+        draw = [self.augmentation_seed, self.global_step, self.global_rank, view]  # both 0 without a trainer
+        seed = np.random.SeedSequence(draw).generate_state(1)[0]
+        device = frames.device
+        with torch.random.fork_rng(devices=[] if device.type == "cpu" else [device], device_type=device.type):
+            torch.manual_seed(int(seed))
+            return self.augmentation(self._jitter(frames))
 
     def _jitter(self, frames: torch.Tensor) -> torch.Tensor:
         """Batch-wise colour and brightness jitter (``--model.jitter``)."""
@@ -419,7 +434,7 @@ class PolicyModule(L.LightningModule):
         two_views = stage == "train" and self.hparams.get("consistency", 0.0) > 0
         if two_views:  # two draws of the augmentations on frames converted once
             clean = self._unaugmented(batch, stage)
-            frames, second = self.augment(clean), self.augment(clean)
+            frames, second = self.augment(clean), self.augment(clean, view=1)
         else:
             frames = self.batch_frames(batch, stage)
         labels = batch["labels"]

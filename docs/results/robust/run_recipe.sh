@@ -9,7 +9,7 @@
 # (development seeds 900000-900019), eval_best_PALETTE.json (test seeds from 1000: 40 on
 # normal, 20 on the others), eval_last_normal.json and wall_time.txt (the fit's seconds, and the test
 # evaluation's: the recipe's budget is the two together). DEV=0 skips the development seeds, LAST=0
-# last.ckpt's evaluations.
+# last.ckpt's evaluations; PALETTES names the test palettes after normal (default: all six others).
 # Run from the repository root (or a worktree of it); RUNS, OUT and PY may point elsewhere.
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
@@ -38,12 +38,14 @@ if [ "${DEV:-1}" != 0 ]; then
     for p in normal random; do evaluate "$run/checkpoints/$c.ckpt" $p 20 900000 "$out/dev_${c}_$p.json"; done
   done
 fi
-if [ ! -f "$out/eval_best_color3.json" ]; then  # the test evaluation, timed (a resumed one: its rest)
+palettes=${PALETTES-random green purple blue color color3}
+last=${palettes##* }
+if [ ! -f "$out/eval_best_${last:-normal}.json" ]; then  # the test evaluation, timed (a resumed one: its rest)
   start=$(date +%s)
   evaluate "$run/checkpoints/best.ckpt" normal 40 1000 "$out/eval_best_normal.json"
-  for p in random green purple blue color color3; do
+  for p in $palettes; do
     evaluate "$run/checkpoints/best.ckpt" $p 20 1000 "$out/eval_best_$p.json"
   done
-  echo "test evaluation of best.ckpt (160 episodes): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
+  echo "test evaluation of best.ckpt (normal, $palettes): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
 fi
 [ "${LAST:-1}" = 0 ] || evaluate "$run/checkpoints/last.ckpt" normal 40 1000 "$out/eval_last_normal.json"

@@ -87,3 +87,23 @@ def test_top_level_help_lists_every_command(capsys):
         assert out.startswith("usage: ") and "COMMAND [--help]" in out.splitlines()[0]
         commands = [line.split()[0] for line in out.split("commands:")[1].splitlines() if line.startswith("  ")]
         assert commands == ["fit", "validate", "test", "predict", "evaluate", "report", "sweep", "export", "drive"]
+
+
+# The class-path-only configs compose alike; recurrent stands for them, PilotNet overrides more.
+@pytest.mark.parametrize("name", ["recurrent", "pilotnet"])
+def test_each_architecture_config_composes_with_the_quickstart(name):
+    import importlib
+
+    import yaml
+
+    from dagger_lightning.models.base import reads_steering_classes
+
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/quickstart.yaml",
+           "--config", f"configs/models/{name}.yaml", "--print_config"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-1500:]
+    config = yaml.safe_load(done.stdout)
+    module, _, cls = config["model"]["class_path"].rpartition(".")
+    policy = getattr(importlib.import_module(module), cls)(**config["model"]["init_args"])  # builds at its input size
+    decode = config["dagger"]["collect_decode"]  # the callback refuses argmax collection for a regressor
+    assert decode is None or reads_steering_classes(policy), f"{name}: collect_decode {decode} needs steering classes"

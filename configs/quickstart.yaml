@@ -5,13 +5,14 @@
 # standardised by its own channel statistics, rollouts collected with argmax steering and
 # validated/tested with the expected one, best.ckpt from round 2 on.
 # Measured (2026-12-18, 2 cores, `fit --config configs/robust.yaml --dagger.seed S --dagger.palette
-# normal --model.augment "[netrand]"`, the same settings to the digit; docs/results/robust/netrand-only/):
-# fits of 7m35s-8m01s; best.ckpt on test seeds 1000-1039 (`evaluate --episodes 40 --seed 1000`):
-# seed 0 920.5 +- 8.7 (min 894.6, 39/40 laps), seed 1 921.0 +- 10.1 (min 890.5, 39/40), seed 2
-# 909.9 +- 49.7 (min 616.4, 34/40): 917.2 +- 6.3 over seeds 0-2 (std of the three means), 1 of 120
-# episodes under 700; pooled 917.2 [907.9, 922.0] (`python docs/results/robust/pooled.py
-# --variant netrand-only 0 1 2`). Seed 0 zero-shot: green 921.0, purple 922.2, blue 919.0,
-# color3 917.2, random 673.1 (845.7 with `evaluate --test_draws 4`).
+# normal --model.augment "[netrand]"`, the same settings to the digit; docs/results/robust/netrand-only-seeded/):
+# fits of 8m17s-10m19s on a slow hour; best.ckpt on test seeds 1000-1039 (`evaluate --episodes 40 --seed 1000`):
+# seed 0 922.2 +- 8.5 (min 901.2, 40/40 laps), seed 1 919.3 +- 10.1 (min 892.7, 38/40), seed 2
+# 903.1 +- 99.2 (min 303.6, 37/40): 914.9 +- 10.3 over seeds 0-2 (std of the three means), 1 of 120
+# episodes under 700; pooled 914.8 [897.0, 922.5] (`python docs/results/robust/pooled.py
+# --variant netrand-only-seeded 0 1 2`); last.ckpt 885.6. Seed 0 zero-shot: green 917.3, purple 911.5,
+# blue 885.3, color 904.5, color3 918.2, random 829.6. (Before the augmentations were seeded per
+# step, other draws: 917.2 +- 6.3, docs/results/robust/netrand-only/.)
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

@@ -18,6 +18,8 @@
 # color3 915.6, random 880.8 [836.8, 913.8] (50/60 laps); per seed on random 864.2, 889.1, 889.0.
 # last.ckpt on normal 919.2 (114/120). Against the same recipe collected with expected steering
 # (seeds 0-2, the same test tracks): random +78.7 [-0.6, +159.3], green +66.0 [+8.6, +140.5].
+# These figures predate the per-step seeding of the augmentations (2026-12-18, docs/design.md):
+# the code draws other jitter now, so a rerun is another draw of the same recipe.
 # Earlier forms of the recipe (argmax throughout; expected throughout) and their figures are
 # in docs/results/robust.md.
 model:

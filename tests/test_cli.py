@@ -1,9 +1,13 @@
 """Bad input to `fit` ends with one clear sentence and a non-zero exit, and writes nothing."""
 
+import importlib
 import subprocess
 import sys
 
 import pytest
+import yaml
+
+from dagger_lightning.models.base import reads_steering_classes
 
 
 def fit(tmp_path, *flags):
@@ -92,12 +96,6 @@ def test_top_level_help_lists_every_command(capsys):
 # The class-path-only configs compose alike; recurrent stands for them, PilotNet overrides more.
 @pytest.mark.parametrize("name", ["recurrent", "pilotnet"])
 def test_each_architecture_config_composes_with_the_quickstart(name):
-    import importlib
-
-    import yaml
-
-    from dagger_lightning.models.base import reads_steering_classes
-
     cmd = [sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/quickstart.yaml",
            "--config", f"configs/models/{name}.yaml", "--print_config"]  # fmt: skip
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)

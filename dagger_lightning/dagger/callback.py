@@ -48,7 +48,7 @@ from dagger_lightning.data.datamodule import AggregatedDataModule
 from dagger_lightning.envs import MAX_EPISODE_STEPS
 from dagger_lightning.envs.palettes import check_palettes
 from dagger_lightning.faults import crash_point
-from dagger_lightning.models.base import constructor_arguments, reads_steering_classes, steering_read_as
+from dagger_lightning.models.base import constructor_arguments, reads_steering_classes, seeded_draws, steering_read_as
 from dagger_lightning.runfolder import (
     BEST_CHECKPOINT,
     CHECKPOINT_DIRNAME,
@@ -699,10 +699,7 @@ class DAggerCallback(L.Callback):
 
     def _reinitialise(self, trainer: L.Trainer, pl_module: L.LightningModule, round_index: int) -> None:
         """Fresh weights drawn from (seed, round) alone, so a resumed run draws the same ones."""
-        with torch.random.fork_rng(devices=[]):
-            torch.manual_seed(
-                int(np.random.SeedSequence([self.seed, round_index, _REINIT_STREAM]).generate_state(1)[0])
-            )
+        with seeded_draws([self.seed, round_index, _REINIT_STREAM]):
             for module in pl_module.modules():
                 if module is not pl_module and hasattr(module, "reset_parameters"):
                     module.reset_parameters()

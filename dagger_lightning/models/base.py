@@ -89,6 +89,19 @@ def steering_read_as(policy: torch.nn.Module, decode: str | None):
         policy.steering_override = before
 
 
+@contextmanager
+def seeded_draws(keys: list[int], device: torch.device | None = None):
+    """Torch's global generator, forked and seeded from ``keys`` alone inside the block.
+
+    The CPU generator (and ``device``'s, if not the CPU) is restored after, so what the
+    block draws depends on the keys only, and what runs after it sees no difference.
+    """
+    on_cpu = device is None or device.type == "cpu"
+    with torch.random.fork_rng(devices=[] if on_cpu else [device], device_type=None if on_cpu else device.type):
+        torch.manual_seed(int(np.random.SeedSequence(keys).generate_state(1)[0]))
+        yield
+
+
 def reads_steering_classes(policy: torch.nn.Module) -> bool:
     """Whether the policy acts through ``PolicyModule.act``'s steering classes (PilotNet regresses)."""
     return isinstance(policy, PolicyModule) and type(policy).act is PolicyModule.act
@@ -398,10 +411,7 @@ class PolicyModule(L.LightningModule):
         if self.hparams.jitter <= 0 and len(self.augmentation) == 0:
             return frames
         draw = [self.augmentation_seed, self.global_step, self.global_rank, view]  # both 0 without a trainer
-        seed = np.random.SeedSequence(draw).generate_state(1)[0]
-        device = frames.device
-        with torch.random.fork_rng(devices=[] if device.type == "cpu" else [device], device_type=device.type):
-            torch.manual_seed(int(seed))
+        with seeded_draws(draw, frames.device):
             return self.augmentation(self._jitter(frames))
 
     def _jitter(self, frames: torch.Tensor) -> torch.Tensor:

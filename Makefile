@@ -31,8 +31,9 @@ run: install
 		--episodes 40 --seed 1000 --output runs/quickstart/evaluation.json
 	$(PY) -m dagger_lightning.closing runs/quickstart --expected $(QUICKSTART_EXPECTED)
 
+# The suite ends with its 15 slowest tests, so a slow one shows (the guide is ~10 minutes on 2 cores).
 test: install
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q --durations=15
 
 test-slow: install
 	$(PY) -m pytest -q -m slow

@@ -2,9 +2,10 @@
 
 Env steps/s gymnasium vs ours and the ratio, expert us per action, rollout
 steps/s per architecture at 1, 2 and 4 envs (bench/rollouts.py), training samples/s per
-architecture (fp32, channels-last, bf16 autocast; `--compile` adds
-torch.compile), with `--quickstart` the README main job's wall time (~15 min), and with
-`--race` the same-budget race against the imitation library (bench/race.py, ~2 min).
+architecture (fp32, channels-last, bf16 autocast; `--compile` adds torch.compile), the
+quickstart's training loop and its input pipeline (bench/training.py), with `--quickstart`
+the README main job's wall time (~15 min), and with `--race` the same-budget race against
+the imitation library (bench/race.py, ~2 min).
 
     python bench/all.py [--quickstart] [--compile] [--race]
 """
@@ -24,6 +25,7 @@ import models  # noqa: E402
 import quickstart  # noqa: E402
 import race  # noqa: E402
 import rollouts  # noqa: E402
+import training  # noqa: E402
 
 
 def main() -> None:
@@ -46,6 +48,7 @@ def main() -> None:
             f"{speeds[v]:.0f}" + ("" if v == "fp32" else f" ({speeds[v] / speeds['fp32']:.2f}x)") for v in variants
         ]
         rows.append((f"train samples/s {name}, {' / '.join(variants)}", " / ".join(cells)))
+    rows += training.measure(threads=torch.get_num_threads())
     if args.quickstart:
         rows += quickstart.measure()
     if args.race:

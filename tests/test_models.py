@@ -334,3 +334,41 @@ def test_checkpoints_from_before_the_trunk_module_still_load():
     with torch.no_grad():
         for x, y in zip(policy(_frames(2)), reloaded(_frames(2)), strict=True):
             torch.testing.assert_close(x, y, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize("layout", ["from uint8", "contiguous", "channels_last"])
+@pytest.mark.parametrize("size", [48, 64])
+def test_the_resize_is_area_interpolation_bit_for_bit(layout, size):
+    from dagger_lightning.models.base import _area_resize
+
+    if layout == "from uint8":  # how frames arrive: NHWC uint8 viewed as NCHW floats
+        frames = _frames(16, seed=size).permute(0, 3, 1, 2).float().div_(255.0)
+    else:
+        frames = torch.randn(16, 3, 96, 96, generator=torch.Generator().manual_seed(size))
+        if layout == "channels_last":
+            frames = frames.contiguous(memory_format=torch.channels_last)
+    expected = torch.nn.functional.interpolate(frames, size=(size, size), mode="area")
+    resized = _area_resize(frames, size)
+    assert torch.equal(resized, expected) and resized.stride() == expected.stride()
+
+
+def test_accuracies_are_logged_once_an_epoch_over_all_its_batches():
+    import lightning as L
+
+    policy = ARCHITECTURES["feedforward"]()
+    frames = _frames(40, seed=3)
+    rng = np.random.default_rng(3)
+    labels = torch.from_numpy(np.stack([rng.integers(0, k, 40) for k in policy.action_set.head_sizes], axis=1))
+    samples = [{"frames": f, "labels": y, "actions": torch.zeros(3)} for f, y in zip(frames, labels)]
+    loader = torch.utils.data.DataLoader(samples, batch_size=16)  # 16 + 16 + 8: the epoch weighs every frame
+    trainer = L.Trainer(max_epochs=1, logger=False, enable_checkpointing=False, enable_progress_bar=False,
+                        enable_model_summary=False, num_sanity_val_steps=0)  # fmt: skip
+    trainer.fit(policy, train_dataloaders=loader, val_dataloaders=loader)
+    policy.eval()
+    with torch.no_grad():
+        logits = policy(frames)
+    for i, name in enumerate(policy.action_set.head_names):
+        expected = (logits[i].argmax(dim=1) == labels[:, i]).float().mean().item()
+        assert trainer.callback_metrics[f"val/acc_{name}"].item() == pytest.approx(expected)
+        assert 0.0 <= trainer.callback_metrics[f"train/acc_{name}"].item() <= 1.0
+        assert policy.metrics["val_acc"][i].update_count == 0  # reset for the next epoch

@@ -97,8 +97,13 @@ def seeded_draws(keys: list[int], device: torch.device | None = None):
     block draws depends on the keys only, and what runs after it sees no difference.
     """
     on_cpu = device is None or device.type == "cpu"
+    seed = int(np.random.SeedSequence(keys).generate_state(1)[0])
     with torch.random.fork_rng(devices=[] if on_cpu else [device], device_type=None if on_cpu else device.type):
-        torch.manual_seed(int(np.random.SeedSequence(keys).generate_state(1)[0]))
+        # Not torch.manual_seed: on a CPU-only run it also queues a seed for each absent
+        # accelerator, with a formatted stack trace each time (~1 ms a training batch).
+        torch.default_generator.manual_seed(seed)
+        if not on_cpu:
+            torch.get_device_module(device.type).manual_seed_all(seed)
         yield
 
 
@@ -223,8 +228,9 @@ class PolicyModule(L.LightningModule):
             )
         self.save_hyperparameters(ignore=["trunk"])  # a module is no hyperparameter: the checkpoint records it
         self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
-        # Each bucket's steering, on the model's device: built once, not per rollout step.
-        steering = torch.as_tensor(self.action_set.steering_values, dtype=torch.float32)
+        # Each bucket's steering, on the model's device: built once, not per rollout step. A copy
+        # (torch.tensor), since the set's array is read-only and as_tensor would warn on every policy.
+        steering = torch.tensor(self.action_set.steering_values, dtype=torch.float32)
         self.register_buffer("steering_values", steering, persistent=False)
         if trunk is not None:
             if type(self) is not PolicyModule:
@@ -306,7 +312,7 @@ class PolicyModule(L.LightningModule):
             frames = frames.permute(0, 3, 1, 2).float().div_(255.0)
         size = self.hparams.input_size
         if resize and frames.shape[-1] != size:
-            frames = F.interpolate(frames, size=(size, size), mode="area")
+            frames = _area_resize(frames, size)
         return frames
 
     def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
@@ -461,15 +467,31 @@ class PolicyModule(L.LightningModule):
             self.log("train/consistency", distance, on_step=False, on_epoch=True)
         else:
             logits = self(frames)
-        for i, (name, head_logits) in enumerate(zip(self.action_set.head_names, logits)):
+        for i, head_logits in enumerate(logits):
             target = labels[:, i]
             if self.ensemble_size == 1:
                 loss = loss + F.cross_entropy(head_logits, target, weight=self._class_weights(i, target, stage))
-            metric = self.metrics[f"{stage}_acc"][i]
-            metric(head_logits, target)
-            self.log(f"{stage}/acc_{name}", metric, on_step=False, on_epoch=True)
+            self.metrics[f"{stage}_acc"][i].update(head_logits, target)  # logged at the epoch's end
         self.log_loss(stage, loss)
         return loss
+
+    def on_train_epoch_end(self) -> None:
+        self._log_accuracy("train")
+
+    def on_validation_epoch_end(self) -> None:
+        self._log_accuracy("val")
+
+    def _log_accuracy(self, stage: str) -> None:
+        """Each head's accuracy over the epoch, as Lightning would log the Metric itself with
+        ``on_epoch=True``, but once: a Metric logged every step costs Lightning a move of its
+        states per call (~10% of the quickstart's training loop on one core)."""
+        metrics = getattr(self, "metrics", None)  # PilotNet regresses: no accuracies
+        if metrics is None:
+            return
+        for name, metric in zip(self.action_set.head_names, metrics[f"{stage}_acc"]):
+            if metric.update_count:
+                self.log(f"{stage}/acc_{name}", metric.compute())
+            metric.reset()
 
     def _two_views(self, first: torch.Tensor, second: torch.Tensor) -> tuple[list[torch.Tensor], torch.Tensor]:
         """The first view's logits, and the mean cosine distance between the two views' features."""
@@ -523,6 +545,20 @@ class PolicyModule(L.LightningModule):
             "class_path": f"{trunk.__module__}.{trunk.__qualname__}",
             "init_args": getattr(self.trunk, "init_args", None),
         }
+
+
+def _area_resize(frames: torch.Tensor, size: int) -> torch.Tensor:
+    """``F.interpolate(frames, size, mode="area")``, bit for bit, and faster for the common 2x
+    shrink (96 -> 48): the four pixels of each 2x2 block added in the kernel's order, then
+    divided by 4. On 64 frames, one core: 2.6 ms with the conversion from uint8, against 5.8."""
+    height, width = frames.shape[-2:]
+    if (height, width) != (2 * size, 2 * size):
+        return F.interpolate(frames, size=(size, size), mode="area")
+    top, bottom = frames[..., 0::2, :], frames[..., 1::2, :]
+    total = top[..., 0::2] + top[..., 1::2]
+    total += bottom[..., 0::2]
+    total += bottom[..., 1::2]
+    return total.div_(4)
 
 
 def _ensemble_mean(members: list[list[torch.Tensor]]) -> list[torch.Tensor]:

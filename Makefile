@@ -31,9 +31,11 @@ run: install
 		--episodes 40 --seed 1000 --output runs/quickstart/evaluation.json
 	$(PY) -m dagger_lightning.closing runs/quickstart --expected $(QUICKSTART_EXPECTED)
 
-# The suite ends with its 15 slowest tests, so a slow one shows (the guide is ~10 minutes on 2 cores).
+# The suite runs one worker per core (a test file stays on one worker, so its fixtures are built
+# once) and ends with its 15 slowest tests, so a slow one shows (the guide is ~10 minutes on 2 cores).
+TEST_WORKERS ?= $(shell nproc 2>/dev/null || echo 1)
 test: install
-	$(PY) -m pytest -q --durations=15
+	$(PY) -m pytest -q --durations=15 -n $(TEST_WORKERS) --dist loadfile
 
 test-slow: install
 	$(PY) -m pytest -q -m slow

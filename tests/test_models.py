@@ -5,7 +5,7 @@ import torch
 from dagger_lightning.models import ARCHITECTURES, AttentionPolicy, RecurrentAttentionPolicy, load_policy
 from dagger_lightning.models.base import steering_read_as
 
-torch.set_num_threads(2)
+torch.set_num_threads(min(2, torch.get_num_threads()))  # 1 under `make test`'s workers (conftest.py)
 NAMES = list(ARCHITECTURES)
 STEPS = 400  # the bound on optimisation steps for memorising 256 frames
 

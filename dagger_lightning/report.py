@@ -137,6 +137,10 @@ def collect_runs(paths: list[Path]) -> list[RunData]:
 
 
 # -- formatting ----------------------------------------------------------------------
+SEED_SPREAD = ("Each cell over n runs (one per training seed): the mean ± the standard deviation, "
+               "then the 95% interval of the mean from a bootstrap over the runs.")  # fmt: skip
+
+
 def _cell(values: list[float], percent: bool = False, digits: int = 3) -> str:
     values = [v for v in values if v is not None and np.isfinite(v)]
     if not values:
@@ -145,7 +149,9 @@ def _cell(values: list[float], percent: bool = False, digits: int = 3) -> str:
     mean = np.mean(values) * scale
     if len(values) == 1:
         return f"{mean:.{digits}f}{unit}"
-    return f"{mean:.{digits}f} ± {np.std(values) * scale:.{digits}f}{unit} (n={len(values)})"
+    spread = interval([[v * scale] for v in values])  # one value per run: the bootstrap over the runs
+    return (f"{mean:.{digits}f} ± {np.std(values) * scale:.{digits}f}{unit} "
+            f"[{spread.low:.{digits}f}, {spread.high:.{digits}f}] (n={len(values)})")  # fmt: skip
 
 
 def _table(header: list[str], rows: list[list[str]]) -> list[str]:
@@ -192,10 +198,37 @@ def table_1(runs: list[RunData]) -> list[str]:
                 str(len(group)),
             ])  # fmt: skip
     lines += _table(["architecture", "regularisation", "train loss", "val loss", "val acc (steer)", "runs"], rows)
-    lines += ["", "Values of the final training epoch; validation is the held-out episodes of the aggregate."]
+    lines += ["", "Values of the final training epoch; validation is the held-out episodes of the aggregate. "
+                  f"{SEED_SPREAD}"]  # fmt: skip
     if missing:
         lines += [f"Missing runs (shown as —): {', '.join(missing)}."]
-    return [*lines, ""]
+    return [*lines, "", *_regularisation_effects(dagger)]
+
+
+def _regularisation_effects(dagger: list[RunData]) -> list[str]:
+    """Each regularisation's final validation loss against none, per architecture, with its interval."""
+
+    def losses(arch: str, g: str) -> list[list[float]]:
+        values = [_final_epoch(r).get("val_loss") for r in dagger if r.architecture == arch and r.regularisation == g]
+        return [[v] for v in values if v is not None and np.isfinite(v)]
+
+    effects, significant = [], []
+    for arch in _sorted_architectures(dagger):
+        for g in REGULARISATION_ORDER[1:]:
+            x, y = losses(arch, g), losses(arch, "none")
+            if len(x) < 2 or len(y) < 2:
+                continue
+            d = difference(x, y)
+            text = f"{arch} {g} {d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
+            effects.append(text)
+            if d.low > 0 or d.high < 0:
+                significant.append(f"{arch} {g} ({'lower' if d.high < 0 else 'higher'})")
+    if not effects:
+        return []
+    verdict = (f"Significant: {', '.join(significant)}; every other difference is within the noise."
+               if significant else "None of these differences is significant.")  # fmt: skip
+    return [f"Validation loss against no regularisation (difference of means over the training seeds, 95% "
+            f"interval from a bootstrap over the runs): {'; '.join(effects)}. {verdict}", ""]  # fmt: skip
 
 
 def table_2(runs: list[RunData]) -> list[str]:
@@ -223,7 +256,7 @@ def table_2(runs: list[RunData]) -> list[str]:
         rows.append(row)
     lines += _table(header, rows)
     lines += ["", "Loss and accuracy at the last epoch of each round (on the aggregate so far); return: mean "
-                  "validation return of the pure learner after the round."]  # fmt: skip
+                  f"validation return of the pure learner after the round. {SEED_SPREAD}"]  # fmt: skip
     return [*lines, ""]
 
 

@@ -111,12 +111,30 @@ def test_report_to_wandb_logs_each_table_graph_and_the_files(swept, tmp_path):
     assert len(staged) == len(pngs) > 3
 
 
-def test_runs_of_several_seeds_become_mean_and_std():
+def test_runs_of_several_seeds_become_mean_std_and_interval():
     from dagger_lightning.report import _cell
 
-    assert _cell([1.0, 3.0]) == "2.000 ± 1.000 (n=2)"
+    # Two runs: a bootstrap mean is 1, 2 or 3 (a quarter of the draws each end), so 1 and 3 bound it.
+    assert _cell([1.0, 3.0]) == "2.000 ± 1.000 [1.000, 3.000] (n=2)"
+    assert _cell([0.25, 0.75], percent=True) == "50.0 ± 25.0% [25.0, 75.0] (n=2)"
     assert _cell([0.5], percent=True) == "50.0%"
     assert _cell([None, float("nan")]) == "—"
+
+
+def test_regularisation_is_compared_with_none_over_the_seeds():
+    from dagger_lightning.report import RunData, table_1
+
+    def run(regularisation, val_loss):
+        history = {"epochs": [{"round": 0, "train_loss": 0.5, "val_loss": val_loss, "val_acc_steer": 0.5}]}
+        return RunData(Path("x"), "feedforward", regularisation, "DAgger", history, None)
+
+    runs = [run("none", v) for v in (2.0, 2.2)] + [run("dropout", v) for v in (1.0, 1.2)]
+    runs += [run("weight decay", v) for v in (1.8, 2.4)]
+    text = "\n".join(table_1(runs))
+    # Dropout's seeds both lie 1.0 below none's: every bootstrap draw of the difference is -1.2 to -0.8.
+    assert "feedforward dropout -1.000 [-1.200, -0.800]" in text
+    assert "feedforward weight decay +0.000 [" in text
+    assert "Significant: feedforward dropout (lower); every other difference is within the noise." in text
 
 
 def _seed_copy(source, target, seed, score):

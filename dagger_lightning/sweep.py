@@ -2,7 +2,7 @@
 
 Runs the four architectures x {no regularisation, weight decay, dropout} and
 behaviour cloning at DAgger's label budget, evaluates every unregularised run
-and BC on all palettes, then writes the report::
+and BC on all palettes (every run with ``--evaluate_regularised``), then writes the report::
 
     python -m dagger_lightning sweep --quick --output runs/paper-quick   # ~1 h on 2 CPU cores
     python -m dagger_lightning sweep --output runs/paper                 # the paper's protocol, for a GPU
@@ -67,13 +67,17 @@ class Run:
 
 
 def plan(
-    quick: bool, architectures: tuple[str, ...] = ARCHITECTURES, seeds: tuple[int, ...] | None = None
+    quick: bool,
+    architectures: tuple[str, ...] = ARCHITECTURES,
+    seeds: tuple[int, ...] | None = None,
+    evaluate_regularised: bool = False,
 ) -> list[Run]:
-    """The sweep's runs, in the order they run: every setting, then the next seed's."""
+    """The sweep's runs, in the order they run: every setting, then the next seed's. The
+    unregularised runs and BC are evaluated, and with ``evaluate_regularised`` every run."""
     if seeds is not None:
         runs = []
         for seed in seeds:
-            for run in plan(quick, architectures):
+            for run in plan(quick, architectures, evaluate_regularised=evaluate_regularised):
                 run.name = f"seed{seed}/{run.name}"
                 run.flags = [*run.flags, "--dagger.seed", str(seed)]
                 runs.append(run)
@@ -85,7 +89,8 @@ def plan(
             configs = [base, CONFIGS / "models" / f"{architecture}.yaml"]
             if overlay:
                 configs.append(CONFIGS / overlay)
-            runs.append(Run(f"{architecture}-{regularisation}", configs, evaluate=regularisation == "none"))
+            evaluate = regularisation == "none" or evaluate_regularised
+            runs.append(Run(f"{architecture}-{regularisation}", configs, evaluate=evaluate))
     if "feedforward" in architectures:
         # beta = 1 in every round: the same rounds, episodes and labels as DAgger, all driven by the expert.
         bc = Run(BC_RUN, [base, CONFIGS / "models" / "feedforward.yaml"], evaluate=True)
@@ -153,6 +158,7 @@ def sweep(
     fit_flags: list[str] | None = None,
     dry_run: bool = False,
     seeds: tuple[int, ...] | None = None,
+    evaluate_regularised: bool = False,
 ) -> int:
     """Run (or continue) the sweep in ``output``, then write the report; returns the exit status.
 
@@ -161,11 +167,11 @@ def sweep(
     """
     output.mkdir(parents=True, exist_ok=True)
     with RunLock(output):
-        return _sweep(output, quick, architectures, episodes, max_episode_steps, fit_flags, dry_run, seeds)
+        runs = plan(quick, architectures, seeds, evaluate_regularised)
+        return _sweep(output, runs, episodes, max_episode_steps, fit_flags, dry_run)
 
 
-def _sweep(output, quick, architectures, episodes, max_episode_steps, fit_flags, dry_run, seeds) -> int:
-    runs = plan(quick, architectures, seeds)
+def _sweep(output, runs, episodes, max_episode_steps, fit_flags, dry_run) -> int:
     failed = []
     for i, run in enumerate(runs, 1):
         folder = output / run.name
@@ -221,6 +227,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--seeds", type=int, nargs="+", default=None,
                         help="training seeds: every setting once per seed, in OUTPUT/seed<K>/ (default: one run "
                         "per setting, the config's seed)")  # fmt: skip
+    parser.add_argument("--evaluate_regularised", action="store_true",
+                        help="also evaluate the weight-decay and dropout runs on every palette, so Table 3 tests "
+                        "regularisation on test seeds (default: only the unregularised runs and BC)")  # fmt: skip
     parser.add_argument("--dry_run", "--dry-run", action="store_true", help="print the commands without running them")
     parser.epilog = "Any other flag (e.g. --dagger.seed 1) is passed to every run's `fit`."
     args, fit_flags = parser.parse_known_args(argv)
@@ -238,7 +247,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         return sweep(
             output, args.quick, tuple(args.architectures), episodes, args.max_episode_steps, fit_flags, args.dry_run,
-            tuple(args.seeds) if args.seeds else None,
+            tuple(args.seeds) if args.seeds else None, args.evaluate_regularised,
         )  # fmt: skip
     except RunLockedError as error:
         print(f"error: {error}", file=sys.stderr)

@@ -168,6 +168,18 @@ def test_report_pools_seeds_with_intervals_and_names_a_missing_seed(swept, tmp_p
     assert (tmp_path / "out" / "performance_profiles.png").stat().st_size > 5000
 
 
+def test_evaluate_regularised_evaluates_every_run(tmp_path):
+    def evaluated(*extra):
+        done = sweep(tmp_path, "--dry_run", *extra)
+        assert done.returncode == 0, done.stderr[-2000:]
+        return sorted(line.split("--ckpt_path ")[1].split()[0].split("/")[-3] for line in done.stdout.splitlines()
+                      if " evaluate " in line)  # fmt: skip
+
+    assert evaluated() == ["feedforward-none", "feedforward-none-bc"]
+    assert evaluated("--evaluate_regularised") == [
+        "feedforward-dropout", "feedforward-none", "feedforward-none-bc", "feedforward-weight_decay"]  # fmt: skip
+
+
 def test_sweep_seeds_give_every_setting_a_folder_per_seed(tmp_path):
     done = sweep(tmp_path, "--seeds", "0", "1", "--dry_run")
     assert done.returncode == 0, done.stderr[-2000:]

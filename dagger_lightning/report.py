@@ -141,8 +141,12 @@ SEED_SPREAD = ("Each cell over n runs (one per training seed): the mean ± the s
                "then the 95% interval of the mean from a bootstrap over the runs.")  # fmt: skip
 
 
+def _finite(values: list[float | None]) -> list[float]:
+    return [v for v in values if v is not None and np.isfinite(v)]
+
+
 def _cell(values: list[float], percent: bool = False, digits: int = 3) -> str:
-    values = [v for v in values if v is not None and np.isfinite(v)]
+    values = _finite(values)
     if not values:
         return "—"
     scale, unit, digits = (100.0, "%", 1) if percent else (1.0, "", digits)
@@ -181,10 +185,11 @@ def table_1(runs: list[RunData]) -> list[str]:
     dagger = [r for r in runs if r.method == "DAgger"]
     if not dagger:
         return [*lines, "_No DAgger runs found: Table 1 needs runs such as `sweep` makes._", ""]
-    rows, missing = [], []
+    rows, missing, val_losses = [], [], {}
     for arch in _sorted_architectures(dagger):
         for g in REGULARISATION_ORDER:
             group = [_final_epoch(r) for r in dagger if r.architecture == arch and r.regularisation == g]
+            val_losses[arch, g] = _finite([e.get("val_loss") for e in group])
             if not group:
                 if g in REGULARISATION_ORDER[:3]:
                     missing.append(f"{arch} ({g})")
@@ -193,7 +198,7 @@ def table_1(runs: list[RunData]) -> list[str]:
             rows.append([
                 arch, g,
                 _cell([e.get("train_loss") for e in group]),
-                _cell([e.get("val_loss") for e in group]),
+                _cell(val_losses[arch, g]),
                 _cell([e.get("val_acc_steer") for e in group], percent=True),
                 str(len(group)),
             ])  # fmt: skip
@@ -202,27 +207,21 @@ def table_1(runs: list[RunData]) -> list[str]:
                   f"{SEED_SPREAD}"]  # fmt: skip
     if missing:
         lines += [f"Missing runs (shown as —): {', '.join(missing)}."]
-    return [*lines, "", *_regularisation_effects(dagger)]
+    return [*lines, "", *_regularisation_effects(val_losses)]
 
 
-def _regularisation_effects(dagger: list[RunData]) -> list[str]:
-    """Each regularisation's final validation loss against none, per architecture, with its interval."""
-
-    def losses(arch: str, g: str) -> list[list[float]]:
-        values = [_final_epoch(r).get("val_loss") for r in dagger if r.architecture == arch and r.regularisation == g]
-        return [[v] for v in values if v is not None and np.isfinite(v)]
-
+def _regularisation_effects(val_losses: dict[tuple[str, str], list[float]]) -> list[str]:
+    """Each regularisation's final validation loss against none, per architecture (``val_losses``
+    by (architecture, regularisation), one per run), with its interval."""
     effects, significant = [], []
-    for arch in _sorted_architectures(dagger):
-        for g in REGULARISATION_ORDER[1:]:
-            x, y = losses(arch, g), losses(arch, "none")
-            if len(x) < 2 or len(y) < 2:
-                continue
-            d = difference(x, y)
-            text = f"{arch} {g} {d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}]"
-            effects.append(text)
-            if d.low > 0 or d.high < 0:
-                significant.append(f"{arch} {g} ({'lower' if d.high < 0 else 'higher'})")
+    for (arch, g), losses in val_losses.items():
+        none = val_losses.get((arch, "none"), [])
+        if g == "none" or len(losses) < 2 or len(none) < 2:
+            continue
+        d = difference([[v] for v in losses], [[v] for v in none])
+        effects.append(f"{arch} {g} {d.value:+.3f} [{d.low:+.3f}, {d.high:+.3f}]")
+        if d.excludes_zero:
+            significant.append(f"{arch} {g} ({'lower' if d.high < 0 else 'higher'})")
     if not effects:
         return []
     verdict = (f"Significant: {', '.join(significant)}; every other difference is within the noise."
@@ -349,9 +348,8 @@ def _significance(labels: list[str], groups: dict[str, list[RunData]]) -> list[s
                 continue
             diff = difference(x, y)
             poi = probability_of_improvement(np.concatenate(x), np.concatenate(y))
-            verdict = "significant" if diff.low > 0 or diff.high < 0 else "not significant"
             row.append(f"{diff.value:+.1f} [{diff.low:+.1f}, {diff.high:+.1f}], P(X>Y) {poi:.2f}")
-            if verdict == "significant":
+            if diff.excludes_zero:
                 words.append(f"{label} {'beats' if diff.value > 0 else 'trails'} {ref} on {palette} "
                              f"({diff.value:+.1f}, CI {diff.low:+.1f} to {diff.high:+.1f})")  # fmt: skip
         rows.append(row)

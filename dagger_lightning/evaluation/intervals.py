@@ -48,6 +48,11 @@ class Interval:
     def __str__(self) -> str:
         return f"{self.value:.1f} [{self.low:.1f}, {self.high:.1f}]"
 
+    @property
+    def excludes_zero(self) -> bool:
+        """A difference whose interval excludes 0 is significant."""
+        return self.low > 0 or self.high < 0
+
 
 def bootstrap_draws(
     runs: Sequence[Sequence[float]],

@@ -15,6 +15,7 @@ from __future__ import annotations
 import argparse
 import os
 import platform
+import statistics
 
 import torch
 
@@ -37,10 +38,10 @@ def main() -> None:
     args = parser.parse_args()
     rows = envs.measure()
     for name, speeds in rollouts.measure().items():
-        cells = " / ".join(f"{speeds[label]:.0f}" for label, *_ in rollouts.SETUPS)
-        scaling = speeds["2 envs, 2 groups"] / speeds["1 env"]
+        cells = " / ".join(f"{statistics.median(speeds[label]):.0f}" for label, *_ in rollouts.SETUPS)
+        median, low, high = rollouts.scaling(speeds)
         labels = " / ".join(label for label, *_ in rollouts.SETUPS)
-        rows.append((f"rollout steps/s {name}, {labels}", f"{cells} (1 -> 2 envs {scaling:.2f}x)"))
+        rows.append((f"rollout steps/s {name}, {labels}", f"{cells} (1 -> 2 envs {median:.2f}x, {low:.2f}-{high:.2f})"))
     models.quiet()
     variants = models.VARIANTS + (("compile",) if args.compile else ())
     for name, speeds in models.measure_variants(args.repeats, variants).items():

@@ -1,20 +1,22 @@
 """Rollout steps/s with each architecture's (untrained) policy acting: one env in this
-process, and several env workers stepped as one group (every worker at once, then
-the forward pass) or as two groups in turn (one group's forward pass while the other steps).
+process; two and four envs in env workers (one per core, ``EpisodeWorkers``, the default)
+that each drive whole episodes with their own copy of the learner, batched over the
+worker's envs; and, as before, two workers stepped in turn while the learner runs
+batched in the main process (``inference="main"``, ``EnvGroups``).
 
-The learner acts every step (beta = 0) with batched inference in the main process;
-the expert labels every state in the env workers. torch's threads are what
-``rollout`` gives the policy (every core at num_envs 1; the cores the workers
+The learner acts every step (beta = 0); the expert labels every state. torch's threads
+are what ``rollout`` gives the policy (every core at num_envs 1; the cores the workers
 leave beside them), as in ``fit`` and ``evaluate``. Episodes are capped so each
 measurement is short.
 
-    python bench/rollouts.py [--steps 400] [--episodes 4]
+    python bench/rollouts.py [--steps 400] [--episodes 4] [--pairs 3]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import statistics
 import time
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
@@ -22,41 +24,61 @@ os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 from dagger_lightning.dagger.rollout import make_vector_env, rollout  # noqa: E402
 from dagger_lightning.models import ARCHITECTURES  # noqa: E402
 
-# (label, num_envs, groups): the columns, in the order they are measured.
-SETUPS = (("1 env", 1, 1), ("2 envs, 1 group", 2, 1), ("2 envs, 2 groups", 2, 2), ("4 envs, 2 groups", 4, 2))
+# (label, num_envs, make_vector_env's settings): the columns, in the order they are measured.
+SETUPS = (
+    ("1 env", 1, {}),
+    ("2 envs", 2, {}),
+    ("4 envs", 4, {}),
+    ("2 envs, main infers", 2, {"inference": "main", "groups": 2}),
+)
 
 
-def steps_per_second(name: str, num_envs: int, groups: int, steps: int, episodes: int) -> float:
+def measure_architecture(name: str, steps: int, episodes: int, pairs: int) -> dict[str, list[float]]:
+    """Steps/s of every setup, ``pairs`` times in turn (the envs of all setups started once), so
+    each round of the setups sees the same hour of a machine that drifts."""
     policy = ARCHITECTURES[name]()
-    envs = make_vector_env(num_envs, "normal", steps, groups=groups)
+    speeds: dict[str, list[float]] = {label: [] for label, *_ in SETUPS}
+    envs = {}
     try:
-        rollout(envs, [0] * num_envs, policy=policy, beta=0.0, mix_seed=0)  # warm-up
-        start = time.perf_counter()
-        results = rollout(envs, list(range(max(episodes, num_envs))), policy=policy, beta=0.0, mix_seed=0)
-        elapsed = time.perf_counter() - start
+        for label, num_envs, settings in SETUPS:
+            envs[label] = make_vector_env(num_envs, "normal", steps, **settings)
+            rollout(envs[label], [0] * num_envs, policy=policy, beta=0.0, mix_seed=0)  # warm-up
+        for _ in range(pairs):
+            for label, num_envs, _ in SETUPS:
+                seeds = list(range(max(episodes, num_envs)))
+                start = time.perf_counter()
+                results = rollout(envs[label], seeds, policy=policy, beta=0.0, mix_seed=0)
+                speeds[label].append(sum(r.length for r in results) / (time.perf_counter() - start))
     finally:
-        envs.close()
-    return sum(r.length for r in results) / elapsed
+        for vector_env in envs.values():
+            vector_env.close()
+    return speeds
 
 
-def measure(steps: int = 400, episodes: int = 4) -> dict[str, dict[str, float]]:
-    """Steps/s per architecture and setup (``SETUPS``)."""
-    return {
-        name: {label: steps_per_second(name, n, groups, steps, episodes) for label, n, groups in SETUPS}
-        for name in ARCHITECTURES
-    }
+def measure(steps: int = 400, episodes: int = 4, pairs: int = 3) -> dict[str, dict[str, list[float]]]:
+    """Steps/s per architecture and setup (``SETUPS``), one figure per round of the setups."""
+    return {name: measure_architecture(name, steps, episodes, pairs) for name in ARCHITECTURES}
+
+
+def scaling(speeds: dict[str, list[float]]) -> tuple[float, float, float]:
+    """The 1 -> 2 envs ratio: median and range over the rounds (each round's two figures side by side)."""
+    ratios = [two / one for one, two in zip(speeds["1 env"], speeds["2 envs"])]
+    return statistics.median(ratios), min(ratios), max(ratios)
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--steps", type=int, default=400, help="step cap per episode")
     parser.add_argument("--episodes", type=int, default=4, help="episodes per measurement")
+    parser.add_argument("--pairs", type=int, default=3, help="rounds of the setups, in turn")
     args = parser.parse_args()
     labels = [label for label, *_ in SETUPS]
-    print(f"{'architecture':<20} " + " ".join(f"{label:>17}" for label in labels) + f" {'1 -> 2 envs':>12}")
-    for name, speeds in measure(args.steps, args.episodes).items():
-        ratio = speeds["2 envs, 2 groups"] / speeds["1 env"]
-        print(f"{name:<20} " + " ".join(f"{speeds[label]:>17.0f}" for label in labels) + f" {ratio:>11.2f}x")
+    print(f"steps/s, median of {args.pairs} rounds of the setups in turn; 1 -> 2 envs: median ratio (range)")
+    print(f"{'architecture':<20} " + " ".join(f"{label:>19}" for label in labels) + f" {'1 -> 2 envs':>20}")
+    for name, speeds in measure(args.steps, args.episodes, args.pairs).items():
+        median, low, high = scaling(speeds)
+        cells = " ".join(f"{statistics.median(speeds[label]):>19.0f}" for label in labels)
+        print(f"{name:<20} {cells} {f'{median:.2f}x ({low:.2f}-{high:.2f})':>20}")
 
 
 if __name__ == "__main__":

@@ -96,7 +96,7 @@ def test_collect_decode_is_refused_for_a_regression_policy(tmp_path):
 
 def test_env_workers_default_to_the_available_cores(monkeypatch):
     monkeypatch.setattr(rollout_module.os, "sched_getaffinity", lambda pid: {0, 1, 2, 3}, raising=False)
-    assert DAggerCallback().num_envs == 4
+    assert DAggerCallback().num_envs == 8  # two env slots per core
     assert DAggerCallback(num_envs=1).num_envs == 1  # a config that sets a number keeps it
     made = []
     monkeypatch.setattr(evaluate_module, "make_vector_env", lambda n, *a, **k: made.append(n) or _Stop())
@@ -104,7 +104,7 @@ def test_env_workers_default_to_the_available_cores(monkeypatch):
         evaluate_module.evaluate(policy="expert", episodes=1)
     with pytest.raises(_Stopped):
         evaluate_module.evaluate(policy="expert", episodes=1, num_envs=3)
-    assert made == [4, 3]
+    assert made == [8, 3]
     assert evaluate_module.build_parser().parse_args([]).num_envs is None  # the CLI leaves the choice to the cores
 
 

@@ -139,8 +139,9 @@ def test_steering_decode_overrides_the_checkpoint_and_is_recorded(tmp_path, caps
     original = FeedForwardPolicy._drawn_logits
     FeedForwardPolicy._drawn_logits = lambda self, frames, draws: drawn.append(draws) or original(self, frames, draws)
     try:
+        # In this process (num_envs 1), where the patch is: env workers drive with their own copies.
         result = evaluate(ckpt_path=str(tmp_path / "ff.ckpt"), episodes=1, max_episode_steps=5, progress=False,
-                          test_draws=3)  # fmt: skip
+                          test_draws=3, num_envs=1)  # fmt: skip
     finally:
         FeedForwardPolicy._drawn_logits = original
     assert result["test_draws"] == 3 and len(result["episodes"]) == 1

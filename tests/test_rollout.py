@@ -1,10 +1,13 @@
-"""Rollouts: the same episodes in any vector env, and the env workers keep their cores."""
+"""Rollouts: the same episodes in any vector env and any split of envs over workers, the env
+workers keep their cores, and a worker's death or error is one clear error."""
 
 import os
 
+import gymnasium as gym
 import numpy as np
 import pytest
 import torch
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from dagger_lightning.actions import ActionSet
 from dagger_lightning.dagger.rollout import make_vector_env, rollout
@@ -23,11 +26,16 @@ class ThreadRecordingPolicy:
         return np.tile(np.array([0.0, 0.5, 0.0], dtype=np.float32), (len(obs), 1))
 
 
+class FailingPolicy(ThreadRecordingPolicy):
+    def act(self, obs):
+        raise ValueError("this learner cannot drive")
+
+
 def test_learner_inference_beside_workers_uses_the_cores_they_leave():
     cores = len(os.sched_getaffinity(0))
     before = torch.get_num_threads()
     policy = ThreadRecordingPolicy()
-    envs = make_vector_env(2, "normal", 15)
+    envs = make_vector_env(2, "normal", 15, inference="main")
     try:
         results = rollout(envs, [3, 4, 5], policy=policy, beta=0.0)
     finally:
@@ -37,27 +45,87 @@ def test_learner_inference_beside_workers_uses_the_cores_they_leave():
     assert torch.get_num_threads() == before  # restored for training
 
 
-def test_sync_and_async_vector_envs_with_several_envs_give_the_same_episodes():
+def test_every_vector_env_and_split_over_workers_gives_the_same_episodes():
     # A Sync env with autoreset DISABLED refused to step a finished slot again; an idle
     # slot is now reset, so any split of seeds over any vector env drives the same episodes.
     policy = ThreadRecordingPolicy()
     outcomes = []
-    # Async: two groups of one worker, then of two and one (EnvGroups: stepped in turn).
-    for num_envs, asynchronous in ((1, False), (3, False), (2, True), (3, True)):
-        envs = make_vector_env(num_envs, ["normal", "random"], 25, asynchronous=asynchronous)
+    setups = (
+        {"num_envs": 1, "asynchronous": False},
+        {"num_envs": 3, "asynchronous": False},
+        # The learner in the main process: two groups of one worker, then of two and one (EnvGroups).
+        {"num_envs": 2, "inference": "main"},
+        {"num_envs": 3, "inference": "main"},
+        # Each worker drives whole episodes with its copy of the learner (EpisodeWorkers).
+        {"num_envs": 2},
+        {"num_envs": 3},
+        {"num_envs": 4},  # two envs in each of two workers
+        {"num_envs": 3, "workers": 3},
+    )
+    for setup in setups:
+        envs = make_vector_env(palette=["normal", "random"], max_episode_steps=25, **setup)
         records = {}
         try:
-            results = rollout(envs, [3, 4, 5, 6], policy=policy, beta=0.5, mix_seed=1, keep_frames=True,
+            results = rollout(envs, [3, 4, 5, 6, 7], policy=policy, beta=0.5, mix_seed=1, keep_frames=True,
                               on_episode=lambda i, r, out=records: out.__setitem__(i, r.record))  # fmt: skip
         finally:
             envs.close()
-        frames = [int(records[i].frames.astype(np.int64).sum()) for i in range(4)]
-        labels = [records[i].labels.tolist() for i in range(4)]
+        frames = [int(records[i].frames.astype(np.int64).sum()) for i in range(5)]
+        labels = [records[i].labels.tolist() for i in range(5)]
         outcomes.append(
             [(r.seed, r.palette, r.episode_return, r.length, r.learner_steps) for r in results] + [frames, labels]
         )
-    assert outcomes[0] == outcomes[1] == outcomes[2] == outcomes[3]
-    assert {o[1] for o in outcomes[0][:4]} == {"normal", "random"}
+        assert all(r.record is None for r in results)  # committed, then dropped: memory holds no frames
+    assert all(outcome == outcomes[0] for outcome in outcomes)
+    assert {o[1] for o in outcomes[0][:5]} == {"normal", "random"}
+    assert 0 < sum(o[4] for o in outcomes[0][:5]) < 5 * 25  # the learner drove some steps, the expert others
+
+
+def test_the_first_episodes_are_dealt_round_the_workers_a_slot_at_a_time():
+    from dagger_lightning.dagger.workers import deal
+
+    queue = [(0, 10), (1, 11)]
+    assert deal(queue, [2, 2]) == [[(0, 10)], [(1, 11)]] and queue == []  # one per core, not both in one
+    queue = list(range(7))
+    assert deal(queue, [2, 2, 1]) == [[0, 3], [1, 4], [2]] and queue == [5, 6]  # the rest: to free slots
+
+
+def test_episode_workers_keep_the_records_when_nobody_commits_them():
+    envs = make_vector_env(2, "normal", 12)
+    try:
+        results = rollout(envs, [1, 2, 3], policy=None, beta=1.0, keep_frames=True, video_episodes=2)
+    finally:
+        envs.close()
+    assert [len(r.record) for r in results] == [12, 12, 12]
+    assert [r.video is not None for r in results] == [True, True, False]  # the first two episodes' frames
+    assert [r.seed for r in results] == [1, 2, 3]
+
+
+def test_a_learner_that_raises_in_a_worker_is_one_error_with_its_traceback():
+    from dagger_lightning.dagger.workers import EnvWorkerFailed
+
+    envs = make_vector_env(2, "normal", 20)
+    try:
+        with pytest.raises(EnvWorkerFailed, match=r"(?s)^An env worker raised while it drove an episode:.*"
+                                                  r"ValueError: this learner cannot drive"):  # fmt: skip
+            rollout(envs, [1, 2, 3], policy=FailingPolicy(), beta=0.0)
+        assert not any(p.is_alive() for p in envs.processes)
+    finally:
+        envs.close()
+
+
+def test_a_learner_on_an_accelerator_is_not_shipped_to_env_workers():
+    from types import SimpleNamespace
+
+    policy = ThreadRecordingPolicy()
+    policy.device = SimpleNamespace(type="cuda")
+    envs = make_vector_env(2, "normal", 20)
+    try:
+        with pytest.raises(ValueError, match=r"^A learner on .* cannot be shipped to env workers; make the envs "
+                                             r"with make_vector_env\(\.\.\., inference='main'\)\.$"):  # fmt: skip
+            rollout(envs, [1], policy=policy, beta=0.0)
+    finally:
+        envs.close()
 
 
 def test_records_keep_each_steps_reward_and_the_observation_after_the_last_step():
@@ -77,12 +145,13 @@ def test_records_keep_each_steps_reward_and_the_observation_after_the_last_step(
     assert not np.array_equal(record.final_frame, record.frames[-1])
 
 
-def test_a_worker_that_dies_mid_rollout_is_one_error_not_a_hang():
+@pytest.mark.parametrize("inference", ["workers", "main"])
+def test_a_worker_that_dies_mid_rollout_is_one_error_not_a_hang(inference):
     import signal
 
     from dagger_lightning.dagger.rollout import EnvWorkerDied
 
-    envs = make_vector_env(2, "normal", 300)
+    envs = make_vector_env(2, "normal", 300, inference=inference)
     victim = envs.processes[1]
     # Killed when the first episode ends, while seeds remain for both workers: on a fast day a
     # timer could fire after the last step.
@@ -101,3 +170,34 @@ def test_a_worker_that_dies_mid_rollout_is_one_error_not_a_hang():
         assert not any(p.is_alive() for p in envs.processes)
     finally:
         envs.close(terminate=True)
+
+
+class CountdownEnv(gym.Env):
+    """A fake labelled env whose episode lasts 10 steps from a seeded reset and 3 from a seedless one."""
+
+    observation_space = gym.spaces.Box(0, 255, (96, 96, 3), np.uint8)
+    action_space = gym.spaces.Box(-1.0, 1.0, (3,), np.float32)
+
+    def reset(self, seed=None, options=None):
+        super().reset(seed=seed)
+        self.left = 10 if seed is not None else 3
+        return np.zeros((96, 96, 3), np.uint8), self._info()
+
+    def step(self, action):
+        self.left -= 1
+        return np.zeros((96, 96, 3), np.uint8), 1.0, self.left == 0, False, self._info()
+
+    def _info(self):
+        return {"expert_action": np.zeros(3, np.float32), "track_error": np.zeros(2, np.float32),
+                "palette": "normal", "colour_gap": 100.0, "lap_finished": self.left == 0}  # fmt: skip
+
+
+def test_an_idle_slot_whose_env_ends_is_reset_while_the_others_drive_on():
+    # One episode in two slots: the idle one (reset without a seed) ends after 3 steps, as an
+    # expert-driven car that laps a seedless track early would; a Sync env refuses to step it again.
+    envs = SyncVectorEnv([CountdownEnv, CountdownEnv], autoreset_mode=AutoresetMode.DISABLED)
+    try:
+        (result,) = rollout(envs, [5], policy=None, beta=1.0)
+    finally:
+        envs.close()
+    assert result.length == 10 and result.episode_return == 10.0 and result.lap_finished

@@ -104,8 +104,9 @@ class DAggerCallback(L.Callback):
         beta_value: beta of the ``constant`` schedule (1.0 = behaviour cloning).
         beta_decay: p of the ``exponential`` schedule, beta_i = p ** i.
         reinit_each_round: train from scratch each round instead of warm-starting.
-        num_envs: environments rolled out in parallel worker processes (default: one
-            per available core).
+        num_envs: environments rolled out in parallel, in one worker process per
+            available core that drives whole episodes with its own copy of the learner
+            (default: two per core; 1 runs the env in this process).
         palette: the palette of training rollouts, or a list of them (``[normal, random]``):
             each training episode's palette is then drawn from the list by its seed.
         validation_palettes: the palettes validated on, each on its own
@@ -302,10 +303,13 @@ class DAggerCallback(L.Callback):
             path = str(self.checkpoint_dir(trainer) / LAST_CHECKPOINT)
         trainer.save_checkpoint(path, weights_only=False)  # the full state: a resume point
 
-    def _vector_env(self):
-        """The rollout envs, started once per fit (worker start-up costs seconds)."""
+    def _vector_env(self, pl_module: L.LightningModule):
+        """The rollout envs, started once per fit (worker start-up costs seconds). A learner on
+        the CPU is shipped to the workers, which drive whole episodes; one on an accelerator
+        stays here and infers for all of them at once."""
         if self._envs is None:
-            self._envs = make_vector_env(self.num_envs, self.palettes, self.max_episode_steps)
+            inference = "workers" if pl_module.device.type == "cpu" else "main"
+            self._envs = make_vector_env(self.num_envs, self.palettes, self.max_episode_steps, inference=inference)
         return self._envs
 
     def on_fit_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -536,7 +540,7 @@ class DAggerCallback(L.Callback):
 
         with steering_read_as(pl_module, self.collect_decode):
             results = rollout(
-                self._vector_env(),
+                self._vector_env(pl_module),
                 [seeds[i] for i in todo],
                 policy=pl_module if beta < 1.0 else None,
                 beta=beta,
@@ -598,7 +602,7 @@ class DAggerCallback(L.Callback):
         learner = self.method.learner(pl_module)
         for i, palette in enumerate(self.validation_palettes):
             per_palette[palette] = rollout(
-                self._vector_env(),
+                self._vector_env(pl_module),
                 validation_seeds(self.validation_episodes),
                 policy=learner,
                 beta=0.0,
@@ -663,7 +667,7 @@ class DAggerCallback(L.Callback):
         """pi_i on the test seeds: a point of the labels-vs-return curve, never a selection criterion."""
         start = time.perf_counter()
         results = rollout(
-            self._vector_env(),
+            self._vector_env(trainer.lightning_module),
             [TEST_BASE + i for i in range(self.test_episodes)],
             policy=learner,  # the validated learner (a forward-training one is built once a round)
             beta=0.0,

@@ -6,12 +6,14 @@ labelled. The draws of an episode come from its own generator,
 seeded by ``(mix_seed, env seed)``, so an episode is the same whichever env slot
 drives it and whichever other episodes run beside it (a resumed round collects
 only its missing episodes and gets exactly the ones a run without the crash would).
-Envs run in worker processes (gymnasium's ``AsyncVectorEnv``) when
-``num_envs > 1``; the expert is computed in the worker, next to the simulator
-state it reads (``ExpertLabels``), and the learner's forward pass runs batched
-in the main process. The workers come in two groups (``EnvGroups``), each a lane
-of the rollout loop: the forward pass for one lane runs while the other lane's
-workers step, where with one group the workers would wait for it.
+Envs run in worker processes when ``num_envs > 1``, and the expert is computed
+in the worker, next to the simulator state it reads (``ExpertLabels``). By
+default each worker drives whole episodes with its own copy of the round's rule
+and learner (``workers.EpisodeWorkers``), so nothing crosses a pipe per step. With
+``inference="main"`` (a learner on an accelerator) the learner's forward pass
+runs batched in the main process over gymnasium ``AsyncVectorEnv`` workers in two
+groups (``EnvGroups``), each a lane of the rollout loop: the forward pass for
+one lane runs while the other lane's workers step.
 
 A policy is anything with ``act(frames) -> actions`` (uint8 ``[B, 96, 96, 3]`` ->
 float32 ``[B, 3]``), or, non-stationary, ``act_at(frames, steps)`` (forward
@@ -21,10 +23,9 @@ training's ``SegmentedPolicy``), and an ``action_set``; nothing here knows the m
 from __future__ import annotations
 
 import os
-import time
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Protocol
 
 import gymnasium as gym
@@ -34,6 +35,7 @@ from tqdm.auto import tqdm
 
 from dagger_lightning.actions import ActionSet
 from dagger_lightning.dagger.methods import BetaMixing, Rule, Step
+from dagger_lightning.dagger.workers import EnvWorkerDied, EpisodeWorkers, worker_died
 from dagger_lightning.data.store import EpisodeRecord
 from dagger_lightning.envs import make_env
 from dagger_lightning.experts import ExpertConfig, PIDExpert
@@ -129,6 +131,10 @@ def env_factory(
     return thunk
 
 
+# Where the learner's forward pass runs beside env worker processes (``make_vector_env``).
+INFERENCE = ("workers", "main")
+
+
 class EnvGroups:
     """Vector envs of worker processes that ``rollout`` steps in turn.
 
@@ -167,18 +173,37 @@ def make_vector_env(
     expert: ExpertConfig | None = None,
     asynchronous: bool | None = None,
     groups: int = 2,
-) -> gym.vector.VectorEnv | EnvGroups:
+    inference: str = "workers",
+    workers: int | None = None,
+) -> gym.vector.VectorEnv | EnvGroups | EpisodeWorkers:
     """``num_envs`` labelled envs: worker processes (``asynchronous``, the default for more
-    than one) or all in this process. Worker processes come in ``groups`` vector envs
-    (``EnvGroups``, as even as the count allows) that rollouts step in turn; 1 gives one
-    vector env whose workers all step at once."""
+    than one) or all in this process.
+
+    ``inference`` says where the learner's forward pass runs beside worker processes:
+    ``workers`` (the default: ``EpisodeWorkers``; the envs are spread over ``workers``
+    processes, by default one per available core, as evenly as the count allows, and each
+    drives whole episodes with its own copy of the learner, batched over its envs) or
+    ``main`` (this process, batched over every worker's frames: the choice for a learner on an
+    accelerator). With ``main`` each env has a worker of its own, and the workers come in
+    ``groups`` vector envs (``EnvGroups``) that rollouts step in turn; 1 gives one vector env
+    whose workers all step at once.
+    """
     if num_envs < 1:
         raise ValueError(f"num_envs must be at least 1, got {num_envs}.")
     if groups < 1:
         raise ValueError(f"groups must be at least 1, got {groups}.")
-    fns = [env_factory(palette, max_episode_steps, render_observations, render_mode, expert)] * num_envs
+    if inference not in INFERENCE:
+        raise ValueError(f"Unknown inference {inference!r}; valid: {', '.join(INFERENCE)}.")
+    if workers is not None and not 1 <= workers <= num_envs:
+        raise ValueError(f"workers must be between 1 and num_envs ({num_envs}), got {workers}.")
+    make = env_factory(palette, max_episode_steps, render_observations, render_mode, expert)
     if not (num_envs > 1 if asynchronous is None else asynchronous):
-        return SyncVectorEnv(fns, autoreset_mode=AutoresetMode.DISABLED)
+        return SyncVectorEnv([make] * num_envs, autoreset_mode=AutoresetMode.DISABLED)
+    if inference == "workers":
+        processes = workers or min(num_envs, available_cores())
+        sizes = [len(part) for part in np.array_split(np.arange(num_envs), processes)]
+        return EpisodeWorkers(sizes, make, threads=max(1, available_cores() // processes))
+    fns = [make] * num_envs
     sizes = [len(part) for part in np.array_split(np.arange(num_envs), min(groups, num_envs))]
     vectors = [AsyncVectorEnv(fns[:size], autoreset_mode=AutoresetMode.DISABLED, context="spawn") for size in sizes]
     return vectors[0] if len(vectors) == 1 else EnvGroups(vectors)
@@ -191,9 +216,15 @@ def available_cores() -> int:
     return os.cpu_count() or 1
 
 
+# Env slots per core when num_envs is not given: a worker's forward pass over two envs costs
+# little more than over one, so two envs per worker drive 1.2-1.7x the steps of one
+# (bench/rollouts.py, 2026-12-19, 2 cores).
+ENVS_PER_CORE = 2
+
+
 def default_num_envs(num_envs: int | None) -> int:
-    """``num_envs`` if given, else one env worker per available core."""
-    return available_cores() if num_envs is None else num_envs
+    """``num_envs`` if given, else ``ENVS_PER_CORE`` env slots per available core."""
+    return ENVS_PER_CORE * available_cores() if num_envs is None else num_envs
 
 
 @contextmanager
@@ -322,28 +353,15 @@ def _eval_mode(policy: Policy | None):
             policy.train()
 
 
-class EnvWorkerDied(RuntimeError):
-    """An env worker process ended in the middle of a rollout."""
-
-
 @contextmanager
 def _workers_alive(envs: gym.vector.VectorEnv):
     """Turn a worker's death (its pipe breaks mid-call) into one sentence naming it."""
     try:
         yield
     except (EOFError, ConnectionError) as error:
-        processes = getattr(envs, "processes", [])
-        for _ in range(20):  # the broken pipe can come before the dead worker is reaped
-            dead = [(p.pid, p.exitcode) for p in processes if not p.is_alive()]
-            if dead or not processes:
-                break
-            time.sleep(0.05)
-        who = ", ".join(f"pid {pid} (exit code {code})" for pid, code in dead) or "a worker"
+        died = worker_died(getattr(envs, "processes", []))
         _terminate(envs)
-        raise EnvWorkerDied(
-            f"An env worker process died mid-rollout: {who}; episodes already committed are kept, and "
-            "`fit ... --ckpt_path last` drives the rest again."
-        ) from error
+        raise died from error
 
 
 def _terminate(envs: gym.vector.VectorEnv) -> None:
@@ -482,30 +500,64 @@ def rollout(
     if not seeds:
         return []
     mix_base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
-    queue, results = list(enumerate(int(s) for s in seeds)), {}
-    groups = envs.groups if isinstance(envs, EnvGroups) else [envs]
-    lanes = [_Lane(_Slots(group, queue, results, mix_base, palette)) for group in groups]
     rec = _Recording(keep_frames, video_episodes, action_set, round_index, on_episode)
-    decide = (rule, action_set, expert_transform, rec)
+    if isinstance(envs, EpisodeWorkers):
+        job = {"rule": rule, "mix_base": mix_base, "palette": palette, "expert_transform": expert_transform,
+               "recording": replace(rec, on_episode=None)}  # fmt: skip
+        return _rollout_in_workers(envs, seeds, job, policy, progress, on_episode)
+    queue, results = list(enumerate(int(s) for s in seeds)), {}
     with _inference_threads(envs, policy if rule.needs_learner else None), _eval_mode(policy), \
             tqdm(total=len(seeds), desc=progress, unit="ep", leave=False, disable=progress is None) as bar:  # fmt: skip
-        try:
-            for lane in lanes:  # the first episodes, in lane order: the same seeds to the same slots every run
-                lane.begin()
+        drive(envs, queue, results, rule, mix_base, palette, expert_transform, rec, bar.update)
+    return [results[i] for i in range(len(seeds))]
+
+
+def drive(envs, queue, results: dict[int, EpisodeResult], rule: Rule, mix_base: list[int], palette: str | None,
+          expert_transform, rec: _Recording, ended: Callable[[int], object] = lambda n: None) -> None:  # fmt: skip
+    """Drive the queued ``(index, seed)`` episodes to their ends in ``envs``' slots, each result as
+    ``results[index]``; ``ended(n)`` when n episodes end. ``queue`` is a list, or anything with its
+    truth and ``pop(0)`` (an episode worker's feed of seeds from the main process)."""
+    groups = envs.groups if isinstance(envs, EnvGroups) else [envs]
+    lanes = [_Lane(_Slots(group, queue, results, mix_base, palette)) for group in groups]
+    decide = (rule, rec.action_set, expert_transform, rec)
+    try:
+        for lane in lanes:  # the first episodes, in lane order: the same seeds to the same slots every run
+            lane.begin()
+        for lane in lanes:
+            if lane.slots.busy:
+                lane.send(*decide)
+        # Each lane's forward pass runs while the lanes after it step (one lane: steps in turn).
+        while any(lane.in_flight for lane in lanes):
             for lane in lanes:
-                if lane.slots.busy:
-                    lane.send(*decide)
-            # Each lane's forward pass runs while the lanes after it step (one lane: steps in turn).
-            while any(lane.in_flight for lane in lanes):
-                for lane in lanes:
-                    if lane.in_flight:
-                        bar.update(lane.receive(rec))
-                        if lane.slots.busy:
-                            lane.send(*decide)
-        except EnvWorkerDied:
-            for lane in lanes:  # the other lanes too: a later close() must not wait on their steps or pipes
-                _terminate(lane.envs)
-            raise
+                if lane.in_flight:
+                    ended(lane.receive(rec))
+                    if lane.slots.busy:
+                        lane.send(*decide)
+    except EnvWorkerDied:
+        for lane in lanes:  # the other lanes too: a later close() must not wait on their steps or pipes
+            _terminate(lane.envs)
+        raise
+
+
+def _rollout_in_workers(envs: EpisodeWorkers, seeds: Sequence[int], job: dict, policy: Policy | None,
+                        progress: str | None, on_episode) -> list[EpisodeResult]:  # fmt: skip
+    """``rollout`` on ``EpisodeWorkers``: each worker drives whole episodes with the shipped rule."""
+    device = getattr(policy, "device", None)
+    if device is not None and getattr(device, "type", "cpu") != "cpu":
+        raise ValueError(f"A learner on {device} cannot be shipped to env workers; make the envs with "
+                         "make_vector_env(..., inference='main').")  # fmt: skip
+    results: dict[int, EpisodeResult] = {}
+    with _eval_mode(policy), tqdm(total=len(seeds), desc=progress, unit="ep", leave=False,
+                                  disable=progress is None) as bar:  # fmt: skip
+
+        def arrived(index: int, result: EpisodeResult) -> None:
+            results[index] = result
+            if on_episode is not None:
+                on_episode(index, result)
+                result.record = None  # committed: memory holds only the episodes still driven
+            bar.update(1)
+
+        envs.run(list(enumerate(int(s) for s in seeds)), job, arrived)  # the learner is pickled in eval mode
     return [results[i] for i in range(len(seeds))]
 
 
@@ -542,8 +594,12 @@ class _Lane:
         obs, reward, terminated, truncated, info = out
         seen = _Privileged.of(info)
         finished = _advance(self.slots.episodes, self.step, reward, terminated, truncated, info, obs, rec)
-        if finished:
-            obs, seen = _restart(self.slots, finished, obs, seen)
+        # An idle slot's env (the expert drives it on a seedless track) ends too when its car laps
+        # or leaves the field, and a Sync env steps no ended env again: it is reset with the others.
+        ended = [slot for slot, episode in enumerate(self.slots.episodes)
+                 if episode is None and (terminated[slot] or truncated[slot])]  # fmt: skip
+        if finished or ended:
+            obs, seen = _restart(self.slots, finished + ended, obs, seen)
         self.obs, self.seen = obs, seen
         return len(finished)
 

@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from dagger_lightning.actions import MODES, STEERING_DECODES, ActionSet
-from dagger_lightning.dagger.rollout import available_cores, default_num_envs, make_vector_env, rollout, summarise
+from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, check_palette
 from dagger_lightning.envs.palettes import AMBIGUOUS_GAP
 from dagger_lightning.experts import ExpertConfig
@@ -79,7 +79,7 @@ def evaluate(
 ) -> dict[str, Any]:
     """Evaluate one policy on one palette; returns the contract's JSON object.
 
-    ``num_envs`` None runs one env worker per available core. With ``env_cache`` (a
+    ``num_envs`` None runs two envs per available core, in one env worker per core. With ``env_cache`` (a
     dict the caller closes), the env workers are kept there and reused by the next
     call (``--palette all``: every palette in the same workers, started once; an
     episode's palette is a reset argument, so the episodes are the same).
@@ -292,7 +292,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--num_envs",
         type=int,
         default=None,
-        help=f"parallel environment processes (default: one per available core, here {available_cores()})",
+        help=f"parallel environments, in one worker process per core (default: two per available core, "
+        f"here {default_num_envs(None)})",
     )
     parser.add_argument(
         "--max_episode_steps",

@@ -1,0 +1,227 @@
+"""Env workers that drive whole episodes, the learner's forward pass included.
+
+``EnvGroups`` keeps the learner in the main process: at every step each worker
+sends its frame over a pipe, waits for the batched forward pass and gets its
+action back. On 2 cores that main process (forward pass, bookkeeping, two pipe
+round trips a step) is the critical path, and the three processes take turns on
+two cores, so two envs drove fewer steps per second than one (``bench/rollouts.py``).
+
+Here each worker holds its own copy of the round's rule, the learner inside it,
+shipped once per rollout, and runs ``rollout`` on its own envs in its own process;
+the main process hands out seeds and commits the episodes as they come back.
+Nothing crosses a pipe per step, so the rollout scales with the workers until the
+cores run out. Each worker's torch gets ``cores // workers`` threads.
+
+An episode is the same wherever it runs: its draws come from its own seed
+(``rollout``), and with one env per worker every forward pass has a batch of one.
+A policy on an accelerator stays in the main process (``EnvGroups``): the workers
+would each need a device context of their own.
+"""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import pickle
+import time
+import traceback
+from collections.abc import Callable
+from dataclasses import replace
+from multiprocessing.connection import wait
+
+from gymnasium.vector import AutoresetMode, SyncVectorEnv
+from gymnasium.vector.utils import CloudpickleWrapper
+
+
+class EnvWorkerDied(RuntimeError):
+    """An env worker process ended in the middle of a rollout."""
+
+
+class EnvWorkerFailed(RuntimeError):
+    """An env worker raised while it drove an episode (its traceback is the message's end)."""
+
+
+def worker_died(processes: list) -> EnvWorkerDied:
+    """The error for a worker's death (a pipe broke mid-call), naming the dead among ``processes``."""
+    for _ in range(20):  # the broken pipe can come before the dead worker is reaped
+        dead = [(p.pid, p.exitcode) for p in processes if not p.is_alive()]
+        if dead or not processes:
+            break
+        time.sleep(0.05)
+    who = ", ".join(f"pid {pid} (exit code {code})" for pid, code in dead) or "a worker"
+    return EnvWorkerDied(
+        f"An env worker process died mid-rollout: {who}; episodes already committed are kept, and "
+        "`fit ... --ckpt_path last` drives the rest again."
+    )
+
+
+class EpisodeWorkers:
+    """Worker processes, ``sizes[i]`` labelled envs in worker ``i``, that drive the episodes
+    ``rollout`` hands them with the rule it ships (see the module's docstring); torch gets
+    ``threads`` threads in each."""
+
+    def __init__(self, sizes: list[int], env_fn: Callable, threads: int = 1) -> None:
+        if not sizes or min(sizes) < 1:
+            raise ValueError(f"EpisodeWorkers needs at least one worker and one env in each, got {sizes}.")
+        context = mp.get_context("spawn")
+        self.sizes = list(sizes)
+        self.num_envs = sum(sizes)
+        self.processes, self.pipes = [], []
+        self.closed = False
+        for size in sizes:
+            parent, child = context.Pipe()
+            process = context.Process(
+                target=_serve, args=(child, CloudpickleWrapper(env_fn), size, threads), daemon=True
+            )
+            process.start()
+            child.close()
+            self.processes.append(process)
+            self.pipes.append(parent)
+
+    def run(self, queue: list[tuple[int, int]], job: dict, on_result: Callable[[int, object], None]) -> None:
+        """Drive the ``(index, seed)`` episodes of ``queue`` with ``job`` (``rollout``'s rule and
+        recording), each started in whichever worker's env is free; ``on_result(index, result)``
+        for each as it ends."""
+        if self.closed:
+            raise RuntimeError("These env workers are closed.")
+        shipped = pickle.dumps(("job", job), protocol=pickle.HIGHEST_PROTOCOL)  # pickled once for all
+        for pipe, dealt in zip(self.pipes, deal(queue, self.sizes)):
+            self._guard(lambda pipe=pipe, dealt=dealt: (pipe.send_bytes(shipped), pipe.send(("go", dealt))))
+        try:
+            self._drive(queue, on_result)
+        except BaseException:
+            if not self.closed:  # a caller's error (a commit, ^C): the workers are mid-episode, end them
+                self.close(terminate=True)
+            raise
+
+    def _drive(self, queue: list[tuple[int, int]], on_result: Callable[[int, object], None]) -> None:
+        """Answer the workers until each has said it is idle."""
+        busy = set(range(len(self.pipes)))
+        while busy:
+            waiting = {self.pipes[w]: w for w in busy}
+            ready = wait([*waiting, *(self.processes[w].sentinel for w in busy)])
+            for worker in sorted(waiting[r] for r in ready if r in waiting):
+                pipe = self.pipes[worker]
+                message, payload = self._guard(pipe.recv)
+                if message == "want":  # a slot is free: the next seed, or None when all are handed out
+                    self._guard(lambda pipe=pipe: pipe.send(("seed", queue.pop(0) if queue else None)))
+                elif message == "episode":
+                    on_result(*payload)
+                elif message == "idle":
+                    busy.discard(worker)
+                else:  # "error"
+                    self.close(terminate=True)
+                    raise EnvWorkerFailed(f"An env worker raised while it drove an episode:\n{payload}")
+            if any(not self.processes[w].is_alive() for w in waiting.values()):
+                self._guard(_raise_eof)  # its pipe may still have been readable; the worker is gone
+
+    def _guard(self, call: Callable):
+        """``call()``, a worker's death (its pipe breaks) turned into one sentence naming it."""
+        try:
+            return call()
+        except (EOFError, ConnectionError, BrokenPipeError) as error:
+            died = worker_died(self.processes)
+            self.close(terminate=True)
+            raise died from error
+
+    def close(self, terminate: bool = False) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        for pipe, process in zip(self.pipes, self.processes):
+            if not terminate and process.is_alive():
+                try:
+                    pipe.send(("close", None))
+                except (BrokenPipeError, ConnectionError):
+                    pass
+        for process in self.processes:
+            process.join(timeout=0.0 if terminate else 10.0)
+            if process.is_alive():
+                process.terminate()
+                process.join()
+        for pipe in self.pipes:
+            pipe.close()
+
+
+def deal(queue: list, sizes: list[int]) -> list[list]:
+    """The first episodes of ``queue`` (popped from it), dealt a slot at a time round workers of
+    ``sizes`` env slots, so a short queue (a validation of two episodes) is spread over the cores
+    instead of batched in one worker; later episodes go to whichever slot frees first."""
+    dealt: list[list] = [[] for _ in sizes]
+    for slot in range(max(sizes)):
+        for worker, size in enumerate(sizes):
+            if slot < size and queue:
+                dealt[worker].append(queue.pop(0))
+    return dealt
+
+
+def _raise_eof() -> None:
+    raise EOFError("an env worker's process ended")
+
+
+class _Feed:
+    """A worker's queue of episodes to start: asked of the main process one seed at a time, so a
+    free env slot in any worker takes the next episode (``rollout``'s slots read a queue's truth
+    and ``pop(0)``)."""
+
+    def __init__(self, pipe, dealt: list[tuple[int, int]] | None) -> None:
+        self.pipe = pipe
+        self.dealt = list(dealt or [])  # the first episodes, dealt by the main process
+        self.next: tuple[int, int] | None = None
+        self.empty = False
+
+    def __bool__(self) -> bool:
+        if self.next is None and self.dealt:
+            self.next = self.dealt.pop(0)
+        if self.next is None and not self.empty:
+            self.pipe.send(("want", None))
+            _, self.next = self.pipe.recv()
+            self.empty = self.next is None
+        return self.next is not None
+
+    def pop(self, _: int = 0) -> tuple[int, int]:
+        item, self.next = self.next, None
+        return item
+
+
+def _serve(pipe, env_fn: CloudpickleWrapper, count: int, threads: int) -> None:
+    """A worker's loop: keep the job it is sent; on ``go``, drive episodes until none is left."""
+    from dagger_lightning.dagger.rollout import drive
+
+    def sent(index: int, result) -> None:  # an episode's end: its result, record and all, to the main process
+        pipe.send(("episode", (index, result)))
+
+    envs = None
+    try:
+        envs = SyncVectorEnv([env_fn.fn] * count, autoreset_mode=AutoresetMode.DISABLED)
+        job: dict = {}
+        while True:
+            message, payload = pipe.recv()
+            if message == "close":
+                break
+            if message == "job":
+                job = payload
+                _set_threads(threads)
+                continue
+            recording = replace(job["recording"], on_episode=sent)
+            drive(envs, _Feed(pipe, payload), {}, job["rule"], job["mix_base"], job["palette"], job["expert_transform"],
+                  recording)  # fmt: skip
+            pipe.send(("idle", None))
+    except KeyboardInterrupt:
+        pass
+    except BaseException:  # noqa: BLE001 (anything the main process must hear of, as text)
+        try:
+            pipe.send(("error", traceback.format_exc()))
+        except (BrokenPipeError, ConnectionError):
+            pass
+    finally:
+        if envs is not None:
+            envs.close()
+        pipe.close()
+
+
+def _set_threads(threads: int) -> None:
+    """The worker's torch threads, once the job (a learner) has imported torch."""
+    import sys
+
+    if "torch" in sys.modules:
+        sys.modules["torch"].set_num_threads(threads)

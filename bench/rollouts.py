@@ -5,8 +5,8 @@ worker's envs; and, as before, two workers stepped in turn while the learner run
 batched in the main process (``inference="main"``, ``EnvGroups``).
 
 The learner acts every step (beta = 0); the expert labels every state. torch's threads
-are what ``rollout`` gives the policy (every core at num_envs 1; the cores the workers
-leave beside them), as in ``fit`` and ``evaluate``. Episodes are capped so each
+are what ``fit`` and ``evaluate`` give the policy: every core at num_envs 1, ``cores //
+workers`` in each env worker, and in the main-process setup the cores the workers leave. Episodes are capped so each
 measurement is short.
 
     python bench/rollouts.py [--steps 400] [--episodes 4] [--pairs 3]

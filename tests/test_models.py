@@ -372,3 +372,16 @@ def test_accuracies_are_logged_once_an_epoch_over_all_its_batches():
         assert trainer.callback_metrics[f"val/acc_{name}"].item() == pytest.approx(expected)
         assert 0.0 <= trainer.callback_metrics[f"train/acc_{name}"].item() <= 1.0
         assert policy.metrics["val_acc"][i].update_count == 0  # reset for the next epoch
+
+
+def test_a_policy_pickles_without_its_compiled_forward():
+    # Env workers get the learner by pickle; torch.compile's wrapper of the forward cannot be pickled.
+    import pickle
+
+    from dagger_lightning.models import FeedForwardPolicy
+
+    policy = FeedForwardPolicy()
+    policy._compiled_forward = lambda frames: frames  # a stand-in that pickle refuses, as it refuses the wrapper
+    copy = pickle.loads(pickle.dumps(policy))
+    assert copy._compiled_forward is None and policy._compiled_forward is not None
+    assert all(torch.equal(a, b) for a, b in zip(policy.state_dict().values(), copy.state_dict().values()))

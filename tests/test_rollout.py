@@ -114,6 +114,23 @@ def test_a_learner_that_raises_in_a_worker_is_one_error_with_its_traceback():
         envs.close()
 
 
+def _unbuildable_env():
+    raise RuntimeError("this env cannot be built")
+
+
+def test_an_env_that_fails_to_build_in_a_worker_is_its_error_not_a_death():
+    # The worker sends its traceback and ends before the first job: the main process reports
+    # that traceback, whether its send of the job found the pipe broken or not.
+    from dagger_lightning.dagger.workers import EnvWorkerFailed, EpisodeWorkers
+
+    envs = EpisodeWorkers([1, 1], _unbuildable_env)
+    try:
+        with pytest.raises(EnvWorkerFailed, match=r"(?s)RuntimeError: this env cannot be built"):
+            rollout(envs, [1, 2], policy=None, beta=1.0)
+    finally:
+        envs.close()
+
+
 def test_a_learner_on_an_accelerator_is_not_shipped_to_env_workers():
     from types import SimpleNamespace
 

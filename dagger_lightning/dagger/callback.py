@@ -104,9 +104,10 @@ class DAggerCallback(L.Callback):
         beta_value: beta of the ``constant`` schedule (1.0 = behaviour cloning).
         beta_decay: p of the ``exponential`` schedule, beta_i = p ** i.
         reinit_each_round: train from scratch each round instead of warm-starting.
-        num_envs: environments rolled out in parallel, in one worker process per
-            available core that drives whole episodes with its own copy of the learner
-            (default: two per core; 1 runs the env in this process).
+        num_envs: environments rolled out in parallel (default: two per available core;
+            1 runs the env in this process). A learner on the CPU is shipped to one worker
+            process per core, which drives whole episodes; with one on an accelerator each
+            env has a worker of its own and the learner infers for all of them here.
         palette: the palette of training rollouts, or a list of them (``[normal, random]``):
             each training episode's palette is then drawn from the list by its seed.
         validation_palettes: the palettes validated on, each on its own
@@ -307,7 +308,7 @@ class DAggerCallback(L.Callback):
         """The rollout envs, started once per fit (worker start-up costs seconds). A learner on
         the CPU is shipped to the workers, which drive whole episodes; one on an accelerator
         stays here and infers for all of them at once."""
-        if self._envs is None:
+        if self._envs is None or getattr(self._envs, "closed", False):  # closed by a worker's failure
             inference = "workers" if pl_module.device.type == "cpu" else "main"
             self._envs = make_vector_env(self.num_envs, self.palettes, self.max_episode_steps, inference=inference)
         return self._envs

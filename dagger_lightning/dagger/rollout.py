@@ -6,6 +6,9 @@ labelled. The draws of an episode come from its own generator,
 seeded by ``(mix_seed, env seed)``, so an episode is the same whichever env slot
 drives it and whichever other episodes run beside it (a resumed round collects
 only its missing episodes and gets exactly the ones a run without the crash would).
+(Float sums are the exception: a learner's forward pass over other batches of frames moves
+its logits by ~1e-7, so where its steering is read as an expected value, an episode can drift
+with the envs beside it; argmax reads and the expert's labels do not.)
 Envs run in worker processes when ``num_envs > 1``, and the expert is computed
 in the worker, next to the simulator state it reads (``ExpertLabels``). By
 default each worker drives whole episodes with its own copy of the round's rule
@@ -502,6 +505,8 @@ def rollout(
     mix_base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
     rec = _Recording(keep_frames, video_episodes, action_set, round_index, on_episode)
     if isinstance(envs, EpisodeWorkers):
+        if isinstance(rule, BetaMixing) and not rule.needs_learner:
+            rule = BetaMixing(rule.beta, None)  # the expert alone: no learner to pickle, no torch in the workers
         job = {"rule": rule, "mix_base": mix_base, "palette": palette, "expert_transform": expert_transform,
                "recording": replace(rec, on_episode=None)}  # fmt: skip
         return _rollout_in_workers(envs, seeds, job, policy, progress, on_episode)

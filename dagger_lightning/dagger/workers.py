@@ -12,10 +12,10 @@ the main process hands out seeds and commits the episodes as they come back.
 Nothing crosses a pipe per step, so the rollout scales with the workers until the
 cores run out. Each worker's torch gets ``cores // workers`` threads.
 
-An episode is the same wherever it runs: its draws come from its own seed
-(``rollout``), and with one env per worker every forward pass has a batch of one.
-A policy on an accelerator stays in the main process (``EnvGroups``): the workers
-would each need a device context of their own.
+An episode's draws come from its own seed (``rollout``), so it is the same
+wherever it runs, up to the float order of a forward pass over the frames beside
+it in its worker. A policy on an accelerator stays in the main process
+(``EnvGroups``): the workers would each need a device context of their own.
 """
 
 from __future__ import annotations
@@ -84,9 +84,9 @@ class EpisodeWorkers:
         if self.closed:
             raise RuntimeError("These env workers are closed.")
         shipped = pickle.dumps(("job", job), protocol=pickle.HIGHEST_PROTOCOL)  # pickled once for all
-        for pipe, dealt in zip(self.pipes, deal(queue, self.sizes)):
-            self._guard(lambda pipe=pipe, dealt=dealt: (pipe.send_bytes(shipped), pipe.send(("go", dealt))))
         try:
+            for pipe, dealt in zip(self.pipes, deal(queue, self.sizes)):
+                self._guard(lambda pipe=pipe, dealt=dealt: (pipe.send_bytes(shipped), pipe.send(("go", dealt))))
             self._drive(queue, on_result)
         except BaseException:
             if not self.closed:  # a caller's error (a commit, ^C): the workers are mid-episode, end them
@@ -109,19 +109,54 @@ class EpisodeWorkers:
                 elif message == "idle":
                     busy.discard(worker)
                 else:  # "error"
-                    self.close(terminate=True)
-                    raise EnvWorkerFailed(f"An env worker raised while it drove an episode:\n{payload}")
-            if any(not self.processes[w].is_alive() for w in waiting.values()):
-                self._guard(_raise_eof)  # its pipe may still have been readable; the worker is gone
+                    self._failed(payload)
+            dead = [w for w in waiting.values() if not self.processes[w].is_alive()]
+            for worker in dead:  # what it sent before it ended still counts: its episodes, its error
+                self._drain(worker, on_result)
+            if dead:
+                self._guard(_raise_eof)
+
+    def _drain(self, worker: int, on_result: Callable[[int, object], None]) -> None:
+        """Take the messages an ended worker left in its pipe: each episode, then its error if any."""
+        pipe = self.pipes[worker]
+        try:
+            while pipe.poll():
+                message, payload = pipe.recv()
+                if message == "episode":
+                    on_result(*payload)
+                elif message == "error":
+                    self._failed(payload)
+        except (EOFError, OSError):
+            pass
+
+    def _failed(self, traceback_text: str) -> None:
+        self.close(terminate=True)
+        raise EnvWorkerFailed(f"An env worker raised while it drove an episode:\n{traceback_text}")
 
     def _guard(self, call: Callable):
-        """``call()``, a worker's death (its pipe breaks) turned into one sentence naming it."""
+        """``call()``, a worker's death (its pipe breaks) turned into one sentence naming it, or
+        into the error it sent before it ended (an env that failed to build, say)."""
         try:
             return call()
         except (EOFError, ConnectionError, BrokenPipeError) as error:
             died = worker_died(self.processes)
+            sent = self._sent_error()
+            if sent is not None:
+                self._failed(sent)
             self.close(terminate=True)
             raise died from error
+
+    def _sent_error(self) -> str | None:
+        """The traceback a worker sent before it ended, if one is still in its pipe."""
+        for pipe in self.pipes:
+            try:
+                while pipe.poll():
+                    message, payload = pipe.recv()
+                    if message == "error":
+                        return payload
+            except (EOFError, OSError):
+                continue
+        return None
 
     def close(self, terminate: bool = False) -> None:
         if self.closed:

@@ -137,10 +137,14 @@ def evaluate(
         )
     wants_pixels = learner is not None or video_dir is not None
     seeds = [seed + i for i in range(episodes)]
-    key = (default_num_envs(num_envs), max_episode_steps, wants_pixels, expert)
+    # netrand's test-time draws come from torch's generator: in this process they come in one
+    # order; spread over env workers they would follow which worker drove which episode.
+    inference = "main" if test_draws else "workers"
+    key = (default_num_envs(num_envs), max_episode_steps, wants_pixels, expert, inference)
     envs = None if env_cache is None else env_cache.get(key)
     if envs is None:
-        envs = make_vector_env(key[0], palette, max_episode_steps, render_observations=wants_pixels, expert=expert)
+        envs = make_vector_env(key[0], palette, max_episode_steps, render_observations=wants_pixels, expert=expert,
+                               inference=inference)  # fmt: skip
         if env_cache is not None:
             env_cache[key] = envs
     start = time.perf_counter()

@@ -276,6 +276,13 @@ class PolicyModule(L.LightningModule):
             self.to(memory_format=torch.channels_last)
         self._compiled_forward = None
 
+    def __getstate__(self) -> dict:
+        """Lightning's state (the trainer dropped) without the compiled forward, which cannot be
+        pickled: env workers get a copy of the learner by pickle, and compile their own on use."""
+        state = super().__getstate__()
+        state["_compiled_forward"] = None
+        return state
+
     def _make_head(self, features: int) -> nn.Module:
         return nn.Sequential(
             nn.Dropout(self.hparams.dropout),

@@ -504,16 +504,14 @@ def rollout(
         return []
     mix_base = [int(mix_seed)] if np.isscalar(mix_seed) else [int(x) for x in mix_seed]
     rec = _Recording(keep_frames, video_episodes, action_set, round_index, on_episode)
-    if isinstance(envs, EpisodeWorkers):
-        if isinstance(rule, BetaMixing) and not rule.needs_learner:
-            rule = BetaMixing(rule.beta, None)  # the expert alone: no learner to pickle, no torch in the workers
-        job = {"rule": rule, "mix_base": mix_base, "palette": palette, "expert_transform": expert_transform,
-               "recording": replace(rec, on_episode=None)}  # fmt: skip
-        return _rollout_in_workers(envs, seeds, job, policy, progress, on_episode)
+    job = {"rule": rule, "mix_base": mix_base, "palette": palette, "expert_transform": expert_transform, "rec": rec}
     queue, results = list(enumerate(int(s) for s in seeds)), {}
     with _inference_threads(envs, policy if rule.needs_learner else None), _eval_mode(policy), \
             tqdm(total=len(seeds), desc=progress, unit="ep", leave=False, disable=progress is None) as bar:  # fmt: skip
-        drive(envs, queue, results, rule, mix_base, palette, expert_transform, rec, bar.update)
+        if isinstance(envs, EpisodeWorkers):
+            _rollout_in_workers(envs, queue, results, job, policy, bar.update)
+        else:
+            drive(envs, queue, results, **job, ended=bar.update)
     return [results[i] for i in range(len(seeds))]
 
 
@@ -544,26 +542,27 @@ def drive(envs, queue, results: dict[int, EpisodeResult], rule: Rule, mix_base: 
         raise
 
 
-def _rollout_in_workers(envs: EpisodeWorkers, seeds: Sequence[int], job: dict, policy: Policy | None,
-                        progress: str | None, on_episode) -> list[EpisodeResult]:  # fmt: skip
-    """``rollout`` on ``EpisodeWorkers``: each worker drives whole episodes with the shipped rule."""
+def _rollout_in_workers(envs: EpisodeWorkers, queue: list[tuple[int, int]], results: dict[int, EpisodeResult],
+                        job: dict, policy: Policy | None, ended: Callable[[int], object]) -> None:  # fmt: skip
+    """``drive`` on ``EpisodeWorkers``: each worker drives whole episodes with the shipped ``job``
+    (``drive``'s arguments); the main process commits each as it comes back."""
     device = getattr(policy, "device", None)
     if device is not None and getattr(device, "type", "cpu") != "cpu":
         raise ValueError(f"A learner on {device} cannot be shipped to env workers; make the envs with "
                          "make_vector_env(..., inference='main').")  # fmt: skip
-    results: dict[int, EpisodeResult] = {}
-    with _eval_mode(policy), tqdm(total=len(seeds), desc=progress, unit="ep", leave=False,
-                                  disable=progress is None) as bar:  # fmt: skip
+    rule, rec = job["rule"], job["rec"]
+    if isinstance(rule, BetaMixing) and not rule.needs_learner:
+        rule = BetaMixing(rule.beta, None)  # the expert alone: no learner to pickle, no torch in the workers
 
-        def arrived(index: int, result: EpisodeResult) -> None:
-            results[index] = result
-            if on_episode is not None:
-                on_episode(index, result)
-                result.record = None  # committed: memory holds only the episodes still driven
-            bar.update(1)
+    def arrived(index: int, result: EpisodeResult) -> None:
+        results[index] = result
+        if rec.on_episode is not None:
+            rec.on_episode(index, result)
+            result.record = None  # committed: memory holds only the episodes still driven
+        ended(1)
 
-        envs.run(list(enumerate(int(s) for s in seeds)), job, arrived)  # the learner is pickled in eval mode
-    return [results[i] for i in range(len(seeds))]
+    # The learner is pickled in eval mode; the workers call back through their pipes, not on_episode.
+    envs.run(queue, {**job, "rule": rule, "rec": replace(rec, on_episode=None)}, arrived)
 
 
 class _Lane:
@@ -598,22 +597,23 @@ class _Lane:
         self.in_flight = False
         obs, reward, terminated, truncated, info = out
         seen = _Privileged.of(info)
-        finished = _advance(self.slots.episodes, self.step, reward, terminated, truncated, info, obs, rec)
-        # An idle slot's env (the expert drives it on a seedless track) ends too when its car laps
-        # or leaves the field, and a Sync env steps no ended env again: it is reset with the others.
-        ended = [slot for slot, episode in enumerate(self.slots.episodes)
-                 if episode is None and (terminated[slot] or truncated[slot])]  # fmt: skip
-        if finished or ended:
-            obs, seen = _restart(self.slots, finished + ended, obs, seen)
+        finished, idle_ended = _advance(self.slots.episodes, self.step, reward, terminated, truncated, info, obs, rec)
+        if finished or idle_ended:
+            obs, seen = _restart(self.slots, finished + idle_ended, obs, seen)
         self.obs, self.seen = obs, seen
         return len(finished)
 
 
-def _advance(episodes, step: Step, reward, terminated, truncated, info, obs, rec: _Recording) -> list[int]:
-    """Count the step just taken in every live episode and close those it ended; their slots."""
-    finished = []
+def _advance(episodes, step: Step, reward, terminated, truncated, info, obs,
+             rec: _Recording) -> tuple[list[int], list[int]]:  # fmt: skip
+    """Count the step just taken in every live episode and close those it ended: their slots, and
+    the idle slots whose env ended. An idle slot's env (the expert drives it on a seedless track)
+    ends too when its car laps or leaves the field, and a Sync env steps no ended env again."""
+    finished, idle_ended = [], []
     for slot, episode in enumerate(episodes):
         if episode is None:
+            if terminated[slot] or truncated[slot]:
+                idle_ended.append(slot)
             continue
         episode.result.episode_return += float(reward[slot])
         episode.result.length += 1
@@ -622,7 +622,7 @@ def _advance(episodes, step: Step, reward, terminated, truncated, info, obs, rec
         if terminated[slot] or truncated[slot] or (step.stop is not None and step.stop[slot]):
             _finish(episode, info, slot, bool(terminated[slot]), obs[slot], rec)
             finished.append(slot)
-    return finished
+    return finished, idle_ended
 
 
 def _restart(slots: _Slots, finished: list[int], obs: np.ndarray, seen: _Privileged):

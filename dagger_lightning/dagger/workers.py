@@ -88,9 +88,8 @@ class EpisodeWorkers:
             for pipe, dealt in zip(self.pipes, deal(queue, self.sizes)):
                 self._guard(lambda pipe=pipe, dealt=dealt: (pipe.send_bytes(shipped), pipe.send(("go", dealt))))
             self._drive(queue, on_result)
-        except BaseException:
-            if not self.closed:  # a caller's error (a commit, ^C): the workers are mid-episode, end them
-                self.close(terminate=True)
+        except BaseException:  # a caller's error (a commit, ^C) too: the workers are mid-episode, end them
+            self.close(terminate=True)
             raise
 
     def _drive(self, queue: list[tuple[int, int]], on_result: Callable[[int, object], None]) -> None:
@@ -116,13 +115,14 @@ class EpisodeWorkers:
             if dead:
                 self._guard(_raise_eof)
 
-    def _drain(self, worker: int, on_result: Callable[[int, object], None]) -> None:
-        """Take the messages an ended worker left in its pipe: each episode, then its error if any."""
+    def _drain(self, worker: int, on_result: Callable[[int, object], None] | None = None) -> None:
+        """Take the messages an ended worker left in its pipe: each episode (dropped without
+        ``on_result``), then its error if any, raised."""
         pipe = self.pipes[worker]
         try:
             while pipe.poll():
                 message, payload = pipe.recv()
-                if message == "episode":
+                if message == "episode" and on_result is not None:
                     on_result(*payload)
                 elif message == "error":
                     self._failed(payload)
@@ -140,23 +140,10 @@ class EpisodeWorkers:
             return call()
         except (EOFError, ConnectionError, BrokenPipeError) as error:
             died = worker_died(self.processes)
-            sent = self._sent_error()
-            if sent is not None:
-                self._failed(sent)
+            for worker in range(len(self.pipes)):  # a traceback sent before the end is the better report
+                self._drain(worker)
             self.close(terminate=True)
             raise died from error
-
-    def _sent_error(self) -> str | None:
-        """The traceback a worker sent before it ended, if one is still in its pipe."""
-        for pipe in self.pipes:
-            try:
-                while pipe.poll():
-                    message, payload = pipe.recv()
-                    if message == "error":
-                        return payload
-            except (EOFError, OSError):
-                continue
-        return None
 
     def close(self, terminate: bool = False) -> None:
         if self.closed:
@@ -237,9 +224,7 @@ def _serve(pipe, env_fn: CloudpickleWrapper, count: int, threads: int) -> None:
                 job = payload
                 _set_threads(threads)
                 continue
-            recording = replace(job["recording"], on_episode=sent)
-            drive(envs, _Feed(pipe, payload), {}, job["rule"], job["mix_base"], job["palette"], job["expert_transform"],
-                  recording)  # fmt: skip
+            drive(envs, _Feed(pipe, payload), {}, **{**job, "rec": replace(job["rec"], on_episode=sent)})
             pipe.send(("idle", None))
     except KeyboardInterrupt:
         pass

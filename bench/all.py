@@ -1,10 +1,11 @@
 """`make bench`: every figure in one table from one run.
 
 Env steps/s gymnasium vs ours and the ratio, expert us per action, rollout
-steps/s per architecture at 1, 2 and 4 envs (bench/rollouts.py), training samples/s per
-architecture (fp32, channels-last, bf16 autocast; `--compile` adds torch.compile), the
-quickstart's training loop and its input pipeline (bench/training.py), with `--quickstart`
-the README main job's wall time (~15 min), and with `--race` the same-budget race against
+steps/s per architecture at 1, 2 and 4 envs and with idle slots (bench/rollouts.py),
+training samples/s per architecture (fp32, channels-last, bf16 autocast; `--compile` adds
+torch.compile), the quickstart's training loop and its input pipeline (bench/training.py),
+with `--quickstart` the README main job's wall time and test score, fit and evaluate as
+`make run` (bench/quickstart.py, ~10 min), and with `--race` the same-budget race against
 the imitation library (bench/race.py, ~2 min).
 
     python bench/all.py [--quickstart] [--compile] [--race]
@@ -31,7 +32,9 @@ import training  # noqa: E402
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--quickstart", action="store_true", help="also time the quickstart fit (~15 min)")
+    parser.add_argument(
+        "--quickstart", action="store_true", help="also time the quickstart fit and its test, as make run (~10 min)"
+    )
     parser.add_argument("--compile", action="store_true", help="also time torch.compile training")
     parser.add_argument("--race", action="store_true", help="also run the same-budget race (~2 min)")
     parser.add_argument("--repeats", type=int, default=20, help="training steps timed per figure")
@@ -42,6 +45,7 @@ def main() -> None:
         median, low, high = rollouts.scaling(speeds)
         labels = " / ".join(label for label, *_ in rollouts.SETUPS)
         rows.append((f"rollout steps/s {name}, {labels}", f"{cells} (1 -> 2 envs {median:.2f}x, {low:.2f}-{high:.2f})"))
+    rows.append(rollouts.idle_row(rollouts.idle_slots()))
     models.quiet()
     variants = models.VARIANTS + (("compile",) if args.compile else ())
     for name, speeds in models.measure_variants(args.repeats, variants).items():

@@ -1,6 +1,8 @@
-"""Wall time of the README's main job (`fit --config configs/quickstart.yaml`), ~15 min here.
+"""Wall time and test score of the README's main job, as `make run` runs it: `fit --config
+configs/quickstart.yaml`, then `evaluate` of best.ckpt on the 40 test seeds from 1000 (the
+targets: fit + evaluate <= 8 minutes, >= 910 with no episode under 700). ~10 min here.
 
-python bench/quickstart.py
+    python bench/quickstart.py
 """
 
 from __future__ import annotations
@@ -12,23 +14,37 @@ import tempfile
 import time
 from pathlib import Path
 
+TEST_EPISODES, TEST_SEED = 40, 1000
+
+
+def _timed(command: list[str]) -> float:
+    start = time.perf_counter()
+    subprocess.run(command, check=True, capture_output=True)
+    return time.perf_counter() - start
+
 
 def measure() -> list[tuple[str, str]]:
-    """Rows of (measurement, value) from one quickstart fit in a temporary folder."""
+    """Rows of (measurement, value) from one quickstart fit and test in a temporary folder."""
     with tempfile.TemporaryDirectory() as root:
-        command = [sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/quickstart.yaml",
-                   "--trainer.default_root_dir", root, "--trainer.enable_progress_bar", "false"]  # fmt: skip
-        start = time.perf_counter()
-        subprocess.run(command, check=True, capture_output=True)
-        wall = time.perf_counter() - start
+        fit = _timed([sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/quickstart.yaml",
+                      "--trainer.default_root_dir", root, "--trainer.enable_progress_bar", "false"])  # fmt: skip
+        out = Path(root) / "evaluation.json"
+        test = _timed([sys.executable, "-m", "dagger_lightning", "evaluate", "--ckpt_path",
+                       str(Path(root) / "checkpoints" / "best.ckpt"), "--episodes", str(TEST_EPISODES),
+                       "--seed", str(TEST_SEED), "--no_progress", "--output", str(out)])  # fmt: skip
         history = json.loads((Path(root) / "history.json").read_text())
+        result = json.loads(out.read_text())
     t = history["timings"]
-    best = max(r["return_mean"] for r in history["rounds"])
+    returns = [e["return"] for e in result["episodes"]]
+    laps = sum(e["lap_finished"] for e in result["episodes"])
+    score = f"{result['mean_return']:.1f} +- {result['std_return']:.1f} (min {min(returns):.1f}"
     return [
-        ("quickstart fit wall time", f"{wall / 60:.1f} min"),
+        ("quickstart fit + test wall time (make run)",
+         f"{(fit + test) / 60:.1f} min (fit {fit / 60:.1f}, test {test / 60:.1f})"),
         ("quickstart rollouts / validation rollouts", f"{t['rollout_s']:.0f} s / {t['validation_s']:.0f} s"),
-        ("quickstart best validation return", f"{best:.1f}"),
-    ]
+        (f"quickstart best.ckpt on {TEST_EPISODES} test seeds from {TEST_SEED}",
+         f"{score}, {laps}/{len(returns)} laps, {sum(r < 700 for r in returns)} under 700)"),
+    ]  # fmt: skip
 
 
 if __name__ == "__main__":

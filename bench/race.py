@@ -5,7 +5,8 @@ this project (imitation 1.0.1 on this machine: 543 s, 8.6 GB, 499 return; the
 targets here are <= 60 s, <= 0.5 GB and >= 900). Wall time covers `fit` and
 `evaluate` as a user runs them (process start included); memory is the peak of
 the summed proportional set size (PSS, so pages the env workers share with each
-other count once) of every process of the run, sampled every 0.1 s.
+other count once) of every process of the run, sampled every 0.1 s, and at that peak
+the main process's share and its env workers'.
 
     python bench/race.py
 """
@@ -27,8 +28,8 @@ RACE = ["--dagger.rounds", "4", "--dagger.episodes_per_round", "2", "--dagger.ma
 TEST_EPISODES, TEST_SEED = 5, 1000
 
 
-def _tree_pss(root: int) -> int:
-    """Summed PSS in bytes of ``root`` and its descendants."""
+def _tree_pss(root: int) -> tuple[int, int]:
+    """PSS in bytes of ``root`` and of its descendants (the env workers), summed."""
     children: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
         if entry.isdigit():
@@ -37,28 +38,31 @@ def _tree_pss(root: int) -> int:
             except (OSError, IndexError, ValueError):
                 continue
             children.setdefault(ppid, []).append(int(entry))
-    total, todo = 0, [root]
+    own, descendants, todo = 0, 0, [root]
     while todo:
         pid = todo.pop()
         todo += children.get(pid, [])
         try:
             for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
                 if line.startswith("Pss:"):
-                    total += int(line.split()[1]) * 1024
+                    if pid == root:
+                        own += int(line.split()[1]) * 1024
+                    else:
+                        descendants += int(line.split()[1]) * 1024
         except OSError:
             pass
-    return total
+    return own, descendants
 
 
-def _run_measured(command: list[str]) -> tuple[float, int]:
-    """(wall seconds, peak summed PSS bytes) of one command."""
-    peak = [0]
+def _run_measured(command: list[str]) -> tuple[float, tuple[int, int]]:
+    """(wall seconds, (main process, its descendants) PSS bytes at the peak of their sum) of one command."""
+    peak = [(0, 0)]
     start = time.perf_counter()
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
 
     def sample() -> None:
         while process.poll() is None:
-            peak[0] = max(peak[0], _tree_pss(process.pid))
+            peak[0] = max(peak[0], _tree_pss(process.pid), key=sum)
             time.sleep(0.1)
 
     sampler = threading.Thread(target=sample, daemon=True)
@@ -85,11 +89,18 @@ def measure() -> list[tuple[str, str]]:
         steps = sum(s["rows"] for s in json.loads((Path(root) / "data" / "manifest-rank00.json").read_text())["shards"])
     return [
         ("race (4 rounds x ~2,000 steps, FF) fit + test wall time", f"{fit_s + eval_s:.0f} s (fit {fit_s:.0f} s)"),
-        ("race peak memory (summed PSS, every process)", f"{max(fit_peak, eval_peak) / 1e9:.2f} GB"),
+        ("race peak memory (summed PSS, every process: main + env workers)",
+         "{:.2f} GB ({:.2f} + {:.2f})".format(*(x / 1e9 for x in _peak(fit_peak, eval_peak)))),
         ("race test return (last.ckpt, 5 test seeds)",
          f"{result['mean_return']:.1f} +- {result['std_return']:.1f} (min {result['min_return']:.1f}), "
          f"{steps} labels"),
     ]  # fmt: skip
+
+
+def _peak(*peaks: tuple[int, int]) -> tuple[int, int, int]:
+    """(total, main, workers) of the largest of the (main, workers) peaks."""
+    main, workers = max(peaks, key=sum)
+    return main + workers, main, workers
 
 
 if __name__ == "__main__":

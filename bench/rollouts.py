@@ -9,6 +9,10 @@ are what ``fit`` and ``evaluate`` give the policy: every core at num_envs 1, ``c
 workers`` in each env worker, and in the main-process setup the cores the workers leave. Episodes are capped so each
 measurement is short.
 
+Then the idle slots: 3 expert-driven episodes in a vector env of 2 slots in this process,
+as a round's tail leaves slots without an episode. Before, such a slot was stepped on (the
+expert driving a seedless track, every frame rendered); ``LiveSyncVectorEnv`` leaves it alone.
+
     python bench/rollouts.py [--steps 400] [--episodes 4] [--pairs 3]
 """
 
@@ -21,7 +25,10 @@ import time
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
-from dagger_lightning.dagger.rollout import make_vector_env, rollout  # noqa: E402
+from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
+
+from dagger_lightning.dagger.rollout import env_factory, make_vector_env, rollout  # noqa: E402
+from dagger_lightning.dagger.workers import LiveSyncVectorEnv  # noqa: E402
 from dagger_lightning.models import ARCHITECTURES  # noqa: E402
 
 # (label, num_envs, make_vector_env's settings): the columns, in the order they are measured.
@@ -60,6 +67,36 @@ def measure(steps: int = 400, episodes: int = 4, pairs: int = 3) -> dict[str, di
     return {name: measure_architecture(name, steps, episodes, pairs) for name in ARCHITECTURES}
 
 
+def idle_slots(steps: int = 400, pairs: int = 3) -> list[tuple[float, float]]:
+    """(before, now) steps/s of the episodes driven, ``pairs`` times in turn: 3 episodes in 2
+    slots, the idle slot stepped (a plain ``SyncVectorEnv``) or left alone (``LiveSyncVectorEnv``)."""
+    make = env_factory("normal", steps)
+    before = SyncVectorEnv([make] * 2, autoreset_mode=AutoresetMode.DISABLED)
+    now = LiveSyncVectorEnv([make] * 2)
+    timings = []
+    try:
+        for _ in range(pairs):
+            pair = []
+            for envs in (before, now):
+                start = time.perf_counter()
+                results = rollout(envs, [0, 1, 2], policy=None, beta=1.0)
+                pair.append(sum(r.length for r in results) / (time.perf_counter() - start))
+            timings.append((pair[0], pair[1]))
+    finally:
+        before.close()
+        now.close()
+    return timings
+
+
+def idle_row(timings: list[tuple[float, float]]) -> tuple[str, str]:
+    ratios = [now / before for before, now in timings]
+    before, now = (statistics.median(t) for t in zip(*timings))
+    return (
+        "rollout steps/s, 3 episodes in 2 slots, one core: idle slot stepped (before) / left idle",
+        f"{before:.0f} / {now:.0f} ({statistics.median(ratios):.2f}x, {min(ratios):.2f}-{max(ratios):.2f})",
+    )
+
+
 def scaling(speeds: dict[str, list[float]]) -> tuple[float, float, float]:
     """The 1 -> 2 envs ratio: median and range over the rounds (each round's two figures side by side)."""
     ratios = [two / one for one, two in zip(speeds["1 env"], speeds["2 envs"])]
@@ -79,6 +116,8 @@ def main() -> None:
         median, low, high = scaling(speeds)
         cells = " ".join(f"{statistics.median(speeds[label]):>19.0f}" for label in labels)
         print(f"{name:<20} {cells} {f'{median:.2f}x ({low:.2f}-{high:.2f})':>20}")
+    label, value = idle_row(idle_slots(args.steps, args.pairs))
+    print(f"{label}: {value}")
 
 
 if __name__ == "__main__":

@@ -138,7 +138,8 @@ def _per_call(fn, calls: int) -> float:
 
 def pieces(data: Path, pairs: int) -> dict[str, list[tuple[float, float]]]:
     """Per piece, ``pairs`` alternated (old, new) timings in seconds per unit."""
-    from dagger_lightning.models.base import _area_resize  # here: --loop_only runs on older checkouts too
+    # here: --loop_only runs on older checkouts too
+    from dagger_lightning.models.base import _FRAME_MIN_STD, _area_resize, _standardised
 
     arrays = AggregateStore(data).open()
     rows = np.arange(sum(len(m) for _, m in arrays))
@@ -150,6 +151,11 @@ def pieces(data: Path, pairs: int) -> dict[str, list[tuple[float, float]]]:
     def to_unit() -> torch.Tensor:
         return frames.permute(0, 3, 1, 2).float().div_(255.0)
 
+    shrunk = _area_resize(to_unit(), 48)
+
+    def _old_standardised(x: torch.Tensor) -> torch.Tensor:  # Tensor.std's one pass
+        return (x - x.mean(dim=(2, 3), keepdim=True)) / x.std(dim=(2, 3), keepdim=True).clamp_min(_FRAME_MIN_STD)
+
     forms = {
         "batch read (us/sample)": (
             lambda i: default_collate([dataset[j] for j in batches[i % len(batches)]]),
@@ -159,6 +165,11 @@ def pieces(data: Path, pairs: int) -> dict[str, list[tuple[float, float]]]:
         "2x area shrink, 64 frames (ms)": (
             lambda i: F.interpolate(to_unit(), size=(48, 48), mode="area"),
             lambda i: _area_resize(to_unit(), 48),
+            30, 1,
+        ),
+        "per-frame standardisation, 64 frames at 48x48 (ms)": (
+            lambda i: _old_standardised(shrunk),
+            lambda i: _standardised(shrunk),
             30, 1,
         ),
         "seeded draws, 60 frames deep (ms)": (

@@ -84,6 +84,17 @@ def test_frame_normalisation_is_invariant_to_a_colour_shift_and_scale():
         FeedForwardPolicy(normalize="imagenet")
 
 
+def test_frame_standardisation_is_the_mean_and_std_form_with_the_std_clamped():
+    from dagger_lightning.models.base import _FRAME_MIN_STD, _standardised
+
+    frames = torch.rand(4, 3, 48, 48, generator=torch.Generator().manual_seed(0))
+    frames[1, 2] = 0.25 + 0.01 * frames[1, 2]  # a channel below the clamp: divided by it, not by its std
+    mean, std = frames.mean(dim=(2, 3), keepdim=True), frames.std(dim=(2, 3), keepdim=True)
+    expected = (frames - mean) / std.clamp_min(_FRAME_MIN_STD)
+    torch.testing.assert_close(_standardised(frames.clone()), expected, atol=1e-6, rtol=1e-5)
+    assert std[1, 2].item() < _FRAME_MIN_STD < std[0, 0].item()
+
+
 def test_consistency_loss_is_the_cosine_distance_of_two_views_features():
     torch.manual_seed(0)
     policy = FeedForwardPolicy(augment=["netrand"], consistency=0.5)

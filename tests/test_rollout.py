@@ -218,3 +218,35 @@ def test_an_idle_slot_whose_env_ends_is_reset_while_the_others_drive_on():
     finally:
         envs.close()
     assert result.length == 10 and result.episode_return == 10.0 and result.lap_finished
+
+
+class CountingEnv(CountdownEnv):
+    """CountdownEnv that counts the steps and resets each instance gets."""
+
+    def __init__(self):
+        self.steps = self.resets = 0
+
+    def reset(self, seed=None, options=None):
+        self.resets += 1
+        return super().reset(seed=seed, options=options)
+
+    def step(self, action):
+        self.steps += 1
+        return super().step(action)
+
+
+def test_a_live_sync_env_never_steps_or_resets_a_slot_without_an_episode():
+    from dagger_lightning.dagger.workers import LiveSyncVectorEnv
+
+    envs = LiveSyncVectorEnv([CountingEnv] * 3)
+    try:
+        results = rollout(envs, [5, 6], policy=None, beta=1.0)
+        assert [r.length for r in results] == [10, 10] and all(r.lap_finished for r in results)
+        # Two episodes in three slots: the third env is never touched, and the two that drove
+        # are not reset again after their episodes end (nothing is left to start in them).
+        assert [(e.resets, e.steps) for e in envs.envs] == [(1, 10), (1, 10), (0, 0)]
+        results = rollout(envs, [7, 8, 9, 10], policy=None, beta=1.0)  # the next rollout: every slot, one twice
+        assert [r.length for r in results] == [10] * 4
+        assert sum(e.steps for e in envs.envs) == 20 + 40 and [e.resets for e in envs.envs] == [3, 2, 1]
+    finally:
+        envs.close()

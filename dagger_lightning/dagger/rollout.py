@@ -33,12 +33,12 @@ from typing import Protocol
 
 import gymnasium as gym
 import numpy as np
-from gymnasium.vector import AsyncVectorEnv, AutoresetMode, SyncVectorEnv
+from gymnasium.vector import AsyncVectorEnv, AutoresetMode
 from tqdm.auto import tqdm
 
 from dagger_lightning.actions import ActionSet
 from dagger_lightning.dagger.methods import BetaMixing, Rule, Step
-from dagger_lightning.dagger.workers import EnvWorkerDied, EpisodeWorkers, worker_died
+from dagger_lightning.dagger.workers import EnvWorkerDied, EpisodeWorkers, LiveSyncVectorEnv, worker_died
 from dagger_lightning.data.store import EpisodeRecord
 from dagger_lightning.envs import make_env
 from dagger_lightning.experts import ExpertConfig, PIDExpert
@@ -201,7 +201,7 @@ def make_vector_env(
         raise ValueError(f"workers must be between 1 and num_envs ({num_envs}), got {workers}.")
     make = env_factory(palette, max_episode_steps, render_observations, render_mode, expert)
     if not (num_envs > 1 if asynchronous is None else asynchronous):
-        return SyncVectorEnv([make] * num_envs, autoreset_mode=AutoresetMode.DISABLED)
+        return LiveSyncVectorEnv([make] * num_envs)
     if inference == "workers":
         processes = workers or min(num_envs, available_cores())
         sizes = [len(part) for part in np.array_split(np.arange(num_envs), processes)]
@@ -297,22 +297,33 @@ class _Slots:
     def busy(self) -> bool:
         return any(e is not None for e in self.episodes)
 
-    def start(self, slots: Sequence[int], first: bool = False) -> tuple[np.ndarray, np.ndarray, _Privileged]:
-        """Start the next queued episodes in ``slots``: the new obs, the reset mask, what the expert sees.
+    def start(
+        self, slots: Sequence[int], first: bool = False
+    ) -> tuple[np.ndarray | None, np.ndarray, _Privileged | None]:
+        """Start the next queued episodes in ``slots``: the new obs, the reset mask, what the
+        expert sees (obs and privileged reads None where no slot was reset).
 
-        Slots left without an episode are reset too (seedless): a finished env is
-        never stepped again without a reset, which Sync envs with autoreset
-        DISABLED refuse. The first call resets every env for the same reason.
+        A ``LiveSyncVectorEnv`` resets only the slots that start an episode and leaves
+        the others idle, unstepped. Other vector envs step every slot, so there slots
+        left without an episode are reset too (seedless): a finished env is never
+        stepped again without a reset, which Sync envs with autoreset DISABLED
+        refuse. The first call resets every env for the same reason.
         """
         n = self.envs.num_envs
-        mask = np.full(n, first)
+        live = isinstance(self.envs, LiveSyncVectorEnv)
+        mask = np.full(n, first and not live)
         seeds: list[int | None] = [None] * n
         for slot in slots:
-            mask[slot] = True
+            mask[slot] = not live
             self.episodes[slot] = None
             if self.queue:
                 index, seeds[slot] = self.queue.pop(0)
                 self.episodes[slot] = _Episode(index, seeds[slot], self.mix_base)
+                mask[slot] = True
+        if live:
+            self.envs.idle = np.array([e is None for e in self.episodes])
+            if not mask.any():
+                return None, mask, None
         with _workers_alive(self.envs):
             obs, info = self.envs.reset(seed=seeds, options={**self.options, "reset_mask": mask})
         for slot in slots:
@@ -628,6 +639,8 @@ def _advance(episodes, step: Step, reward, terminated, truncated, info, obs,
 def _restart(slots: _Slots, finished: list[int], obs: np.ndarray, seen: _Privileged):
     """Start the next episodes in the finished slots; the merged observations and privileged reads."""
     new_obs, restarted, new_seen = slots.start(finished)
+    if new_obs is None:  # nothing left to start: the slots stay idle
+        return obs, seen
     return np.where(restarted[:, None, None, None], new_obs, obs), seen.merged(restarted, new_seen)
 
 

@@ -28,8 +28,9 @@ from collections.abc import Callable
 from dataclasses import replace
 from multiprocessing.connection import wait
 
+import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
-from gymnasium.vector.utils import CloudpickleWrapper
+from gymnasium.vector.utils import CloudpickleWrapper, concatenate, create_empty_array
 
 
 class EnvWorkerDied(RuntimeError):
@@ -52,6 +53,49 @@ def worker_died(processes: list) -> EnvWorkerDied:
         f"An env worker process died mid-rollout: {who}; episodes already committed are kept, and "
         "`fit ... --ckpt_path last` drives the rest again."
     )
+
+
+class LiveSyncVectorEnv(SyncVectorEnv):
+    """A ``SyncVectorEnv`` (autoreset disabled) whose ``step`` leaves the slots marked in
+    ``idle`` untouched: not stepped, reward 0, not ended, nothing in the info.
+
+    A rollout marks the slots it has no episode for (``rollout._Slots``). Before, such a
+    slot was reset without a seed and stepped on, the expert driving, and every step
+    rendered a frame nobody used: a rollout of 2 episodes in 4 slots rendered twice the
+    frames it kept. An idle slot is reset only when an episode starts in it; a reset
+    makes the slots it resets live again.
+    """
+
+    def __init__(self, env_fns, **kwargs) -> None:
+        super().__init__(env_fns, autoreset_mode=AutoresetMode.DISABLED, **kwargs)
+        self.idle = np.zeros(self.num_envs, dtype=bool)
+        # A slot never reset still has an observation in the batch: zeros.
+        self._env_obs = list(create_empty_array(self.single_observation_space, n=self.num_envs, fn=np.zeros))
+
+    def reset(self, *, seed=None, options=None):
+        """``SyncVectorEnv.reset``; the slots it resets (all, without a ``reset_mask``) are live again."""
+        mask = (options or {}).get("reset_mask")
+        out = super().reset(seed=seed, options=options)
+        self.idle[slice(None) if mask is None else mask] = False
+        return out
+
+    def step(self, actions):
+        infos: dict = {}
+        for i, env in enumerate(self.envs):
+            if self.idle[i]:
+                self._rewards[i], self._terminations[i], self._truncations[i] = 0.0, False, False
+                continue
+            self._env_obs[i], self._rewards[i], self._terminations[i], self._truncations[i], info = env.step(actions[i])
+            infos = self._add_info(infos, info, i)
+        self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
+        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        return (
+            np.copy(self._observations) if self.copy else self._observations,
+            np.copy(self._rewards),
+            np.copy(self._terminations),
+            np.copy(self._truncations),
+            infos,
+        )
 
 
 class EpisodeWorkers:
@@ -214,7 +258,7 @@ def _serve(pipe, env_fn: CloudpickleWrapper, count: int, threads: int) -> None:
 
     envs = None
     try:
-        envs = SyncVectorEnv([env_fn.fn] * count, autoreset_mode=AutoresetMode.DISABLED)
+        envs = LiveSyncVectorEnv([env_fn.fn] * count)
         job: dict = {}
         while True:
             message, payload = pipe.recv()

@@ -13,6 +13,9 @@
 # --variant netrand-only-seeded 0 1 2`); last.ckpt 885.6. Seed 0 zero-shot: green 917.3, purple 911.5,
 # blue 885.3, color 904.5, color3 918.2, random 829.6. (Before the augmentations were seeded per
 # step, other draws: 917.2 +- 6.3, docs/results/robust/netrand-only/.)
+# With the two-pass standardisation and idle env slots (2026-12-20, commit bb74666, seed 0,
+# `python bench/quickstart.py` in `make bench`): fit 7.0 min + evaluate 1.1 min, best.ckpt
+# 917.0 +- 31.8 (min 729.4, 38/40, none under 700); another draw (the standardisation moved the floats).
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

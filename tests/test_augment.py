@@ -93,6 +93,9 @@ def test_frame_standardisation_is_the_mean_and_std_form_with_the_std_clamped():
     expected = (frames - mean) / std.clamp_min(_FRAME_MIN_STD)
     torch.testing.assert_close(_standardised(frames.clone()), expected, atol=1e-6, rtol=1e-5)
     assert std[1, 2].item() < _FRAME_MIN_STD < std[0, 0].item()
+    frames.requires_grad_()
+    _standardised(frames).sum().backward()  # nothing saved for the backward pass is overwritten
+    assert torch.isfinite(frames.grad).all()
 
 
 def test_consistency_loss_is_the_cosine_distance_of_two_views_features():

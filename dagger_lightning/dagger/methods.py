@@ -189,7 +189,7 @@ class SegmentedDriving(Rule):
         steps = _steps(episodes)
         segment = steps // self.policy.segment_length
         stop = (steps + 1) // self.policy.segment_length > self.segment
-        idle = np.array([e is None for e in episodes])  # the expert drives an idle slot, as in every rule
+        idle = np.array([e is None for e in episodes])  # an idle slot takes the expert's action, as in every rule
         return Step((segment >= self.segment) | idle, segment == self.segment, self.policy.act_at(obs, steps), stop)
 
 

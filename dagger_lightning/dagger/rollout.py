@@ -551,6 +551,10 @@ def drive(envs, queue, results: dict[int, EpisodeResult], rule: Rule, mix_base: 
         for lane in lanes:  # the other lanes too: a later close() must not wait on their steps or pipes
             _terminate(lane.envs)
         raise
+    finally:
+        for group in groups:  # a caller's own reset and step after the rollout see every slot
+            if isinstance(group, LiveSyncVectorEnv):
+                group.idle[:] = False
 
 
 def _rollout_in_workers(envs: EpisodeWorkers, queue: list[tuple[int, int]], results: dict[int, EpisodeResult],
@@ -618,8 +622,9 @@ class _Lane:
 def _advance(episodes, step: Step, reward, terminated, truncated, info, obs,
              rec: _Recording) -> tuple[list[int], list[int]]:  # fmt: skip
     """Count the step just taken in every live episode and close those it ended: their slots, and
-    the idle slots whose env ended. An idle slot's env (the expert drives it on a seedless track)
-    ends too when its car laps or leaves the field, and a Sync env steps no ended env again."""
+    the idle slots whose env ended. In a vector env that steps every slot (all but
+    ``LiveSyncVectorEnv``) an idle slot's env, the expert driving it on a seedless track, ends
+    too when its car laps or leaves the field, and a Sync env steps no ended env again."""
     finished, idle_ended = [], []
     for slot, episode in enumerate(episodes):
         if episode is None:

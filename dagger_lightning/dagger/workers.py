@@ -63,13 +63,15 @@ class LiveSyncVectorEnv(SyncVectorEnv):
     slot was reset without a seed and stepped on, the expert driving, and every step
     rendered a frame nobody used: a rollout of 2 episodes in 4 slots rendered twice the
     frames it kept. An idle slot is reset only when an episode starts in it; a reset
-    makes the slots it resets live again.
+    makes the slots it resets live again, and a rollout leaves every slot live when it
+    ends, so the env then steps as a ``SyncVectorEnv`` does.
     """
 
     def __init__(self, env_fns, **kwargs) -> None:
         super().__init__(env_fns, autoreset_mode=AutoresetMode.DISABLED, **kwargs)
         self.idle = np.zeros(self.num_envs, dtype=bool)
-        # A slot never reset still has an observation in the batch: zeros.
+        # A slot never reset still has an observation in the batch: zeros (CarRacing's Box space;
+        # a Dict space would need its own empty entry per slot).
         self._env_obs = list(create_empty_array(self.single_observation_space, n=self.num_envs, fn=np.zeros))
 
     def reset(self, *, seed=None, options=None):
@@ -80,15 +82,17 @@ class LiveSyncVectorEnv(SyncVectorEnv):
         return out
 
     def step(self, actions):
+        ended = self._autoreset_envs.copy()  # an idle slot's env stays as ended as it was
         infos: dict = {}
         for i, env in enumerate(self.envs):
             if self.idle[i]:
                 self._rewards[i], self._terminations[i], self._truncations[i] = 0.0, False, False
                 continue
+            assert not self._autoreset_envs[i], f"slot {i}'s episode ended and it was not reset"  # as SyncVectorEnv
             self._env_obs[i], self._rewards[i], self._terminations[i], self._truncations[i], info = env.step(actions[i])
             infos = self._add_info(infos, info, i)
         self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
-        self._autoreset_envs = np.logical_or(self._terminations, self._truncations)
+        self._autoreset_envs = np.where(self.idle, ended, self._terminations | self._truncations)
         return (
             np.copy(self._observations) if self.copy else self._observations,
             np.copy(self._rewards),

@@ -561,7 +561,7 @@ def _standardised(frames: torch.Tensor) -> torch.Tensor:
     """
     centred = frames - frames.mean(dim=(2, 3), keepdim=True)
     variance = centred.square().sum(dim=(2, 3), keepdim=True).div_(frames.shape[2] * frames.shape[3] - 1)
-    return centred.div_(variance.sqrt_().clamp_min_(_FRAME_MIN_STD))
+    return centred / variance.sqrt().clamp_min(_FRAME_MIN_STD)  # out of place: autograd saved these
 
 
 def _area_resize(frames: torch.Tensor, size: int) -> torch.Tensor:

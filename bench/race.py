@@ -43,14 +43,14 @@ def _tree_pss(root: int) -> tuple[int, int]:
         pid = todo.pop()
         todo += children.get(pid, [])
         try:
-            for line in Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines():
-                if line.startswith("Pss:"):
-                    if pid == root:
-                        own += int(line.split()[1]) * 1024
-                    else:
-                        descendants += int(line.split()[1]) * 1024
+            lines = Path(f"/proc/{pid}/smaps_rollup").read_text().splitlines()
         except OSError:
-            pass
+            continue
+        pss = sum(int(line.split()[1]) * 1024 for line in lines if line.startswith("Pss:"))
+        if pid == root:
+            own += pss
+        else:
+            descendants += pss
     return own, descendants
 
 

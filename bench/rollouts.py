@@ -89,17 +89,22 @@ def idle_slots(steps: int = 400, pairs: int = 3) -> list[tuple[float, float]]:
 
 
 def idle_row(timings: list[tuple[float, float]]) -> tuple[str, str]:
-    ratios = [now / before for before, now in timings]
+    median, low, high = _ratios(timings)
     before, now = (statistics.median(t) for t in zip(*timings))
     return (
         "rollout steps/s, 3 episodes in 2 slots, one core: idle slot stepped (before) / left idle",
-        f"{before:.0f} / {now:.0f} ({statistics.median(ratios):.2f}x, {min(ratios):.2f}-{max(ratios):.2f})",
+        f"{before:.0f} / {now:.0f} ({median:.2f}x, {low:.2f}-{high:.2f})",
     )
 
 
 def scaling(speeds: dict[str, list[float]]) -> tuple[float, float, float]:
     """The 1 -> 2 envs ratio: median and range over the rounds (each round's two figures side by side)."""
-    ratios = [two / one for one, two in zip(speeds["1 env"], speeds["2 envs"])]
+    return _ratios(zip(speeds["1 env"], speeds["2 envs"]))
+
+
+def _ratios(pairs) -> tuple[float, float, float]:
+    """Median, min and max of ``second / first`` over (first, second) pairs measured side by side."""
+    ratios = [second / first for first, second in pairs]
     return statistics.median(ratios), min(ratios), max(ratios)
 
 

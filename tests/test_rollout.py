@@ -249,9 +249,8 @@ def test_a_live_sync_env_never_steps_or_resets_a_slot_without_an_episode():
         results = rollout(envs, [7, 8, 9, 10], policy=None, beta=1.0)  # the next rollout: every slot, one twice
         assert [r.length for r in results] == [10] * 4
         assert sum(e.steps for e in envs.envs) == 20 + 40 and [e.resets for e in envs.envs] == [3, 2, 1]
-        # After the rollout every slot is live again: a caller's own reset and step reach each env,
-        # and an ended env that was not reset is refused, as a SyncVectorEnv refuses it.
-        assert not envs.idle.any()
+        # After the rollout a caller's own reset and step reach each env, and an ended env that
+        # was not reset is refused, as a SyncVectorEnv refuses it.
         envs.reset(seed=[1, None, None], options={"reset_mask": np.array([True, False, False])})
         with pytest.raises(AssertionError, match="slot 1's episode ended and it was not reset"):
             envs.step(np.zeros((3, 3), np.float32))

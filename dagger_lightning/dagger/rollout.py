@@ -287,6 +287,7 @@ class _Slots:
     def __init__(self, envs: gym.vector.VectorEnv, queue: list[tuple[int, int]], results: dict[int, EpisodeResult],
                  mix_base: list[int], palette: str | None):  # fmt: skip
         self.envs = envs
+        self.live = isinstance(envs, LiveSyncVectorEnv)  # idle slots neither stepped nor reset
         self.queue = queue
         self.episodes: list[_Episode | None] = [None] * envs.num_envs
         self.mix_base = mix_base
@@ -296,6 +297,11 @@ class _Slots:
     @property
     def busy(self) -> bool:
         return any(e is not None for e in self.episodes)
+
+    @property
+    def idle(self) -> np.ndarray:
+        """The slots without an episode."""
+        return np.array([e is None for e in self.episodes])
 
     def start(
         self, slots: Sequence[int], first: bool = False
@@ -309,8 +315,7 @@ class _Slots:
         stepped again without a reset, which Sync envs with autoreset DISABLED
         refuse. The first call resets every env for the same reason.
         """
-        n = self.envs.num_envs
-        live = isinstance(self.envs, LiveSyncVectorEnv)
+        n, live = self.envs.num_envs, self.live
         mask = np.full(n, first and not live)
         seeds: list[int | None] = [None] * n
         for slot in slots:
@@ -320,10 +325,8 @@ class _Slots:
                 index, seeds[slot] = self.queue.pop(0)
                 self.episodes[slot] = _Episode(index, seeds[slot], self.mix_base)
                 mask[slot] = True
-        if live:
-            self.envs.idle = np.array([e is None for e in self.episodes])
-            if not mask.any():
-                return None, mask, None
+        if not mask.any():  # a live env's slots left idle: nothing to reset
+            return None, mask, None
         with _workers_alive(self.envs):
             obs, info = self.envs.reset(seed=seeds, options={**self.options, "reset_mask": mask})
         for slot in slots:
@@ -551,10 +554,6 @@ def drive(envs, queue, results: dict[int, EpisodeResult], rule: Rule, mix_base: 
         for lane in lanes:  # the other lanes too: a later close() must not wait on their steps or pipes
             _terminate(lane.envs)
         raise
-    finally:
-        for group in groups:  # a caller's own reset and step after the rollout see every slot
-            if isinstance(group, LiveSyncVectorEnv):
-                group.idle[:] = False
 
 
 def _rollout_in_workers(envs: EpisodeWorkers, queue: list[tuple[int, int]], results: dict[int, EpisodeResult],
@@ -608,7 +607,10 @@ class _Lane:
     def receive(self, rec: _Recording) -> int:
         """Finish the step in flight: count it, close the episodes it ended, start the next; how many ended."""
         with _workers_alive(self.envs):
-            out = self.envs.step_wait() if self.asynchronous else self.envs.step(self.actions)
+            if self.asynchronous:
+                out = self.envs.step_wait()
+            else:
+                out = self.envs.step(self.actions, self.slots.idle) if self.slots.live else self.envs.step(self.actions)
         self.in_flight = False
         obs, reward, terminated, truncated, info = out
         seen = _Privileged.of(info)

@@ -56,43 +56,35 @@ def worker_died(processes: list) -> EnvWorkerDied:
 
 
 class LiveSyncVectorEnv(SyncVectorEnv):
-    """A ``SyncVectorEnv`` (autoreset disabled) whose ``step`` leaves the slots marked in
-    ``idle`` untouched: not stepped, reward 0, not ended, nothing in the info.
+    """A ``SyncVectorEnv`` (autoreset disabled) whose ``step(actions, idle)`` leaves the slots
+    marked in ``idle`` untouched: not stepped, reward 0, not ended, nothing in the info.
+    Without ``idle`` it steps every slot, as a ``SyncVectorEnv`` does.
 
-    A rollout marks the slots it has no episode for (``rollout._Slots``). Before, such a
-    slot was reset without a seed and stepped on, the expert driving, and every step
-    rendered a frame nobody used: a rollout of 2 episodes in 4 slots rendered twice the
-    frames it kept. An idle slot is reset only when an episode starts in it; a reset
-    makes the slots it resets live again, and a rollout leaves every slot live when it
-    ends, so the env then steps as a ``SyncVectorEnv`` does.
+    A rollout passes the slots it has no episode for (``rollout._Slots.idle``), and resets a
+    slot only when an episode starts in it. Before, such a slot was reset without a seed
+    and stepped on, the expert driving, and every step rendered a frame nobody used: a
+    rollout of 2 episodes in 4 slots rendered twice the frames it kept.
     """
 
     def __init__(self, env_fns, **kwargs) -> None:
         super().__init__(env_fns, autoreset_mode=AutoresetMode.DISABLED, **kwargs)
-        self.idle = np.zeros(self.num_envs, dtype=bool)
         # A slot never reset still has an observation in the batch: zeros (CarRacing's Box space;
         # a Dict space would need its own empty entry per slot).
         self._env_obs = list(create_empty_array(self.single_observation_space, n=self.num_envs, fn=np.zeros))
 
-    def reset(self, *, seed=None, options=None):
-        """``SyncVectorEnv.reset``; the slots it resets (all, without a ``reset_mask``) are live again."""
-        mask = (options or {}).get("reset_mask")
-        out = super().reset(seed=seed, options=options)
-        self.idle[slice(None) if mask is None else mask] = False
-        return out
-
-    def step(self, actions):
+    def step(self, actions, idle=None):
+        idle = np.zeros(self.num_envs, dtype=bool) if idle is None else idle
         ended = self._autoreset_envs.copy()  # an idle slot's env stays as ended as it was
         infos: dict = {}
         for i, env in enumerate(self.envs):
-            if self.idle[i]:
+            if idle[i]:
                 self._rewards[i], self._terminations[i], self._truncations[i] = 0.0, False, False
                 continue
             assert not self._autoreset_envs[i], f"slot {i}'s episode ended and it was not reset"  # as SyncVectorEnv
             self._env_obs[i], self._rewards[i], self._terminations[i], self._truncations[i], info = env.step(actions[i])
             infos = self._add_info(infos, info, i)
         self._observations = concatenate(self.single_observation_space, self._env_obs, self._observations)
-        self._autoreset_envs = np.where(self.idle, ended, self._terminations | self._truncations)
+        self._autoreset_envs = np.where(idle, ended, self._terminations | self._truncations)
         return (
             np.copy(self._observations) if self.copy else self._observations,
             np.copy(self._rewards),

@@ -21,7 +21,8 @@
 # These figures predate the per-step seeding of the augmentations (2026-12-18, docs/design.md):
 # the code draws other jitter now, so a rerun is another draw of the same recipe.
 # Earlier forms of the recipe (argmax throughout; expected throughout) and their figures are
-# in docs/results/robust.md.
+# in docs/results/robust.md, with what did not pay: 15 episodes a round, two in three random
+# (`--dagger.palette "[normal, random, random]"`, seed 0, 2026-12-20) lost every palette but blue.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

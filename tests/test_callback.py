@@ -15,6 +15,8 @@ def test_palette_lists_are_checked():
         DAggerCallback(validation_palettes=["normal", "normal"])
     callback = DAggerCallback(palette=["normal", "random"])
     assert callback.palettes == ("normal", "random") and callback.validation_palettes == ("normal", "random")
+    weighted = DAggerCallback(palette=["normal", "random", "random"])  # random in two episodes of three
+    assert weighted.palettes == ("normal", "random", "random") and weighted.validation_palettes == ("normal", "random")
     assert DAggerCallback(palette="random", validation_palettes=["normal", "green"]).validation_palettes == (
         "normal", "green")  # fmt: skip
 

@@ -65,8 +65,6 @@ def test_random_palette_is_reproducible_and_varies_by_seed():
 def test_bad_palette_names_the_valid_ones():
     with pytest.raises(ValueError, match="valid palettes are: normal, green, purple, blue, random, color, color3"):
         make_env("pink")
-    with pytest.raises(ValueError, match="names a palette twice"):
-        make_env(["normal", "normal"])
     with pytest.raises(ValueError, match="'pink'; valid palettes"):
         make_env(["normal", "pink"])
     assert check_palette("blue") == "blue"
@@ -112,6 +110,13 @@ def test_a_mixture_draws_each_episodes_palette_from_its_seed():
     _, info = env.reset(seed=12, options={"palette": "blue"})
     assert info["palette"] == "blue" and tuple(env.unwrapped.road_color) == PALETTES["blue"].road
     assert env.reset(seed=12)[1]["palette"] == drawn[12]
+
+
+def test_a_palette_named_twice_in_a_mixture_is_drawn_twice_as_often():
+    env = make_env(["normal", "random", "random"])
+    drawn = [env.reset(seed=seed)[1]["palette"] for seed in range(300)]
+    assert 180 <= drawn.count("random") <= 220 and drawn.count("normal") == 300 - drawn.count("random")
+    assert [env.reset(seed=seed)[1]["palette"] for seed in (7, 250)] == [drawn[7], drawn[250]]
 
 
 def test_reset_reports_how_far_road_and_background_are_apart():

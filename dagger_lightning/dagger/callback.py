@@ -109,9 +109,10 @@ class DAggerCallback(L.Callback):
             process per core, which drives whole episodes; with one on an accelerator each
             env has a worker of its own and the learner infers for all of them here.
         palette: the palette of training rollouts, or a list of them (``[normal, random]``):
-            each training episode's palette is then drawn from the list by its seed.
+            each training episode's palette is then drawn from the list by its seed, so a
+            name given twice (``[normal, random, random]``) is drawn twice as often.
         validation_palettes: the palettes validated on, each on its own
-            ``validation_episodes`` tracks (default: the training palettes). The best
+            ``validation_episodes`` tracks (default: the training palettes, each once). The best
             checkpoint is the one with the highest mean of the per-palette mean returns
             (the selection score), or see ``selection_margin``.
         validate_from: the first round validated (default 0: every round). Earlier rounds'
@@ -205,7 +206,10 @@ class DAggerCallback(L.Callback):
         self.reinit_each_round = reinit_each_round
         self.num_envs = default_num_envs(num_envs)
         self.palettes = check_palettes(palette)
-        self.validation_palettes = check_palettes(validation_palettes or self.palettes)
+        # Each palette validated once, however often the training mixture names it.
+        self.validation_palettes = check_palettes(
+            validation_palettes or tuple(dict.fromkeys(self.palettes)), distinct=True
+        )
         self.seed = seed
         self.log_video = log_video
         self.test_episodes = test_episodes

@@ -76,20 +76,25 @@ def check_palette(name: str) -> str:
     return name
 
 
-def check_palettes(spec: str | Sequence[str]) -> tuple[str, ...]:
-    """One palette name or a list of them -> a tuple of checked, distinct names."""
+def check_palettes(spec: str | Sequence[str], distinct: bool = False) -> tuple[str, ...]:
+    """One palette name or a list of them -> a tuple of checked names.
+
+    A training mixture may name a palette more than once: ``[normal, random, random]``
+    draws random colours for two episodes in three. ``distinct`` refuses that, for lists
+    whose palettes are each reported on their own (validation).
+    """
     names = (spec,) if isinstance(spec, str) else tuple(spec)
     if not names:
         raise ValueError(
             f"A palette list must name at least one palette; valid palettes are: {', '.join(PALETTE_NAMES)}."
         )
-    if len(set(names)) != len(names):
+    if distinct and len(set(names)) != len(names):
         raise ValueError(f"Palette list {list(names)} names a palette twice; name each once.")
     return tuple(check_palette(name) for name in names)
 
 
 def choose_palette(names: Sequence[str], rng: np.random.Generator) -> str:
-    """The palette of one episode of a mixture (uniform over ``names``)."""
+    """The palette of one episode of a mixture: uniform over ``names``, so a name given twice weighs twice."""
     return names[int(rng.integers(len(names)))]
 
 

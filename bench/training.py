@@ -1,18 +1,22 @@
 """The training loop at the quickstart's settings: samples/s of the real Trainer loop
 (the DataModule reading an on-disk aggregate, the quickstart's feed-forward policy with
 its netrand and per-frame standardisation; with the accuracy Metrics logged every step
-as before, as now, and under bf16 autocast), and each piece of the input pipeline beside
-the form it replaced, alternated in one run (median of the pairs, and their range):
+and AdamW unfused as before, with AdamW unfused only, as now, and under bf16 autocast),
+and each piece of the loop beside the form it replaced, alternated in one run (median
+of the pairs, and their range):
 
 - the batch read at once (``AggregateDataset.read_batch``) against one ``__getitem__``
   per sample and ``default_collate``;
 - the 2x area shrink (``_area_resize``) against ``F.interpolate(mode="area")``, on 64
   frames from uint8;
+- the per-frame standardisation in two passes (``_standardised``) against ``Tensor.std``;
 - ``seeded_draws`` against ``fork_rng`` + ``torch.manual_seed``, called 60 frames deep
-  in the stack, about where Lightning's training step calls it.
+  in the stack, about where Lightning's training step calls it;
+- the policy's fused AdamW step against AdamW's default (one loop over the parameters).
 
 Each new form gives the old one's values bit for bit (tests/test_datamodule.py,
-tests/test_models.py, tests/test_augment.py).
+tests/test_models.py, tests/test_augment.py), but for the per-frame standardisation
+and the fused AdamW, which agree with their old forms to ~2e-7 and ~5e-8.
 
     python bench/training.py [--threads 2] [--batches 120] [--pairs 5]
     PYTHONPATH=OTHER_CHECKOUT python bench/training.py --loop_only   # the loop of another commit
@@ -48,8 +52,15 @@ def quickstart_policy(cls: type[FeedForwardPolicy] = FeedForwardPolicy) -> FeedF
     return cls(**config["model"]["init_args"])
 
 
-class _StepLogged(FeedForwardPolicy):
-    """The form before: each head's accuracy Metric handed to ``self.log`` every step."""
+class _UnfusedAdam(FeedForwardPolicy):
+    """The form before: AdamW's default, ~8 tensor ops per parameter tensor."""
+
+    def configure_optimizers(self):
+        return torch.optim.AdamW(self.parameters(), lr=self.hparams.lr, weight_decay=self.hparams.weight_decay)
+
+
+class _StepLogged(_UnfusedAdam):
+    """The form before both: each head's accuracy Metric handed to ``self.log`` every step."""
 
     def model_step(self, batch, stage):
         loss = super().model_step(batch, stage)
@@ -153,6 +164,19 @@ def pieces(data: Path, pairs: int) -> dict[str, list[tuple[float, float]]]:
 
     shrunk = _area_resize(to_unit(), 48)
 
+    def optimiser_step(optimiser: torch.optim.Optimizer):
+        def step(i: int) -> None:
+            optimiser.step()
+
+        return step
+
+    adam = {}
+    for form, cls in (("old", _UnfusedAdam), ("new", FeedForwardPolicy)):
+        policy = quickstart_policy(cls)
+        for parameter in policy.parameters():
+            parameter.grad = torch.randn_like(parameter)
+        adam[form] = optimiser_step(policy.configure_optimizers())
+
     def _old_standardised(x: torch.Tensor) -> torch.Tensor:  # Tensor.std's one pass
         return (x - x.mean(dim=(2, 3), keepdim=True)) / x.std(dim=(2, 3), keepdim=True).clamp_min(_FRAME_MIN_STD)
 
@@ -172,6 +196,7 @@ def pieces(data: Path, pairs: int) -> dict[str, list[tuple[float, float]]]:
             lambda i: _standardised(shrunk),
             30, 1,
         ),
+        "AdamW step, the quickstart policy's parameters (ms)": (adam["old"], adam["new"], 50, 1),
         "seeded draws, 60 frames deep (ms)": (
             lambda i: _deep(60, lambda: _old_draws([0, i, 0, 0])),
             lambda i: _deep(60, lambda: _new_draws([0, i, 0, 0])),
@@ -204,17 +229,19 @@ def measure(threads: int = 2, batches: int = 120, pairs: int = 5) -> list[tuple[
                     f"{ratio.min():.2f}-{ratio.max():.2f}x over {pairs} pairs)",
                 )
             )
-        loops = {"before": [], "fp32": [], "bf16": []}
+        loops = {"before": [], "unfused": [], "fp32": [], "bf16": []}
         for _ in range(2):  # alternated: the machine drifts within minutes
             loops["before"].append(loop_samples_per_second(data, batches, "32-true", _StepLogged))
+            loops["unfused"].append(loop_samples_per_second(data, batches, "32-true", _UnfusedAdam))
             loops["fp32"].append(loop_samples_per_second(data, batches, "32-true"))
             loops["bf16"].append(loop_samples_per_second(data, batches, "bf16-mixed"))
-    before, fp32, bf16 = (max(v) for v in loops.values())
+    before, unfused, fp32, bf16 = (max(v) for v in loops.values())
     rows.append(
         (
             f"training loop samples/s, quickstart FF ({threads} threads): accuracy logged every step "
-            "(before) / once an epoch, fp32 / the same, bf16-mixed",
-            f"{before:.0f} / {fp32:.0f} ({fp32 / before:.2f}x) / {bf16:.0f} ({bf16 / fp32:.2f}x of fp32); best of 2",
+            "and AdamW unfused (before) / AdamW unfused / fused (now), fp32 / the same, bf16-mixed",
+            f"{before:.0f} / {unfused:.0f} / {fp32:.0f} ({fp32 / unfused:.2f}x of unfused) / {bf16:.0f} "
+            f"({bf16 / fp32:.2f}x of fp32); best of 2",
         )
     )
     return rows

@@ -16,6 +16,8 @@
 # With the two-pass standardisation and idle env slots (2026-12-20, commit bb74666, seed 0,
 # `python bench/quickstart.py` in `make bench`): fit 7.0 min + evaluate 1.1 min, best.ckpt
 # 917.0 +- 31.8 (min 729.4, 38/40, none under 700); another draw (the standardisation moved the floats).
+# With the fused AdamW (2026-12-20 03:33 UTC, the same command): fit 6.9 min + evaluate 1.3 min,
+# 915.5 +- 34.6 (min 706.0, 38/40, none under 700).
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

@@ -54,6 +54,39 @@ def test_one_step_changes_every_parameter(name):
     assert unchanged == []
 
 
+def test_the_optimiser_is_adamw_fused_and_steps_as_the_unfused_one():
+    torch.manual_seed(0)
+    policy = ARCHITECTURES["feedforward"](lr=3e-3, weight_decay=0.1)  # not AdamW's defaults
+    reference = ARCHITECTURES["feedforward"](lr=3e-3, weight_decay=0.1)
+    reference.load_state_dict(policy.state_dict())
+    fused = policy.configure_optimizers()
+    unfused = torch.optim.AdamW(reference.parameters(), lr=3e-3, weight_decay=0.1)
+    assert fused.defaults["fused"] and not unfused.defaults["fused"]
+    start = {name: v.detach().clone() for name, v in policy.named_parameters()}
+    for _ in range(3):
+        for a, b in zip(policy.parameters(), reference.parameters()):
+            a.grad = torch.randn_like(a)
+            b.grad = a.grad.clone()
+        fused.step()
+        unfused.step()
+    for (name, a), b in zip(policy.named_parameters(), reference.parameters()):
+        assert not torch.equal(a, start[name])  # three steps moved every weight
+        torch.testing.assert_close(a, b, rtol=0, atol=1e-6)
+
+
+def test_the_optimiser_is_not_fused_under_a_gradient_scaler():
+    # 16-mixed on CUDA scales the loss; Lightning refuses to clip a fused optimiser's gradients there.
+    import lightning as L
+    from lightning.pytorch.plugins.precision import MixedPrecision
+
+    trainer = L.Trainer(accelerator="cpu", logger=False, enable_progress_bar=False, enable_model_summary=False)
+    policy = ARCHITECTURES["feedforward"]()
+    policy.trainer = trainer
+    assert policy.configure_optimizers().defaults["fused"]  # fp32: fused
+    trainer.strategy.precision_plugin = MixedPrecision("16-mixed", "cpu", scaler=torch.amp.GradScaler("cpu"))
+    assert policy.configure_optimizers().defaults["fused"] is None
+
+
 # PilotNet needs ~325 of the 400 steps (about 35 s here, the suite's slowest model test): `make test-slow`.
 FIT_NAMES = [pytest.param(n, marks=pytest.mark.slow) if n == "pilotnet" else n for n in NAMES]
 

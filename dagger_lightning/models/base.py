@@ -48,6 +48,8 @@ STAGES = ("train", "val")
 # clamps 0.02 / 0.1 measured, 0.1 kept normal colours drivable).
 NORMALIZATIONS = ("fixed", "frame")
 _FRAME_MIN_STD = 0.1
+# Devices whose torch has a fused AdamW kernel (``configure_optimizers``); others keep the default.
+_FUSED_ADAM_DEVICES = ("cpu", "cuda")
 # netrand's test-time draws (``evaluate --test_draws``): a fresh filter each call, on every frame.
 _TEST_DRAW = RandomConvolution(p=1.0)
 
@@ -528,10 +530,17 @@ class PolicyModule(L.LightningModule):
         return self.model_step(batch, "val")
 
     def configure_optimizers(self) -> torch.optim.Optimizer:
+        # Fused: one kernel updates every parameter. On the CPU the default runs ~8 tensor
+        # ops per parameter, each paying torch's dispatch: 0.91 against 0.24 ms a step for
+        # the quickstart's feed-forward CNN on 2 cores (bench/training.py, 2026-12-20); the
+        # two agree to ~5e-8. Not under a gradient scaler (16-mixed): Lightning refuses to
+        # clip a fused optimiser's gradients, and an unfused checkpoint's state would not resume.
+        scaled = self._trainer is not None and getattr(self._trainer.precision_plugin, "scaler", None) is not None
         return torch.optim.AdamW(
             self.parameters(),
             lr=self.hparams.lr,
             weight_decay=self.hparams.weight_decay,
+            fused=(self.device.type in _FUSED_ADAM_DEVICES and not scaled) or None,
         )
 
     # -- checkpoints -----------------------------------------------------------------

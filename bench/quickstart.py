@@ -35,15 +35,16 @@ def measure() -> list[tuple[str, str]]:
         history = json.loads((Path(root) / "history.json").read_text())
         result = json.loads(out.read_text())
     t = history["timings"]
-    returns = [e["return"] for e in result["episodes"]]
-    laps = sum(e["lap_finished"] for e in result["episodes"])
-    score = f"{result['mean_return']:.1f} +- {result['std_return']:.1f} (min {min(returns):.1f}"
+    episodes = result["episodes"]
+    laps = sum(e["lap_finished"] for e in episodes)
+    under = sum(e["return"] < 700 for e in episodes)
     return [
         ("quickstart fit + test wall time (make run)",
          f"{(fit + test) / 60:.1f} min (fit {fit / 60:.1f}, test {test / 60:.1f})"),
         ("quickstart rollouts / validation rollouts", f"{t['rollout_s']:.0f} s / {t['validation_s']:.0f} s"),
         (f"quickstart best.ckpt on {TEST_EPISODES} test seeds from {TEST_SEED}",
-         f"{score}, {laps}/{len(returns)} laps, {sum(r < 700 for r in returns)} under 700)"),
+         f"{result['mean_return']:.1f} +- {result['std_return']:.1f} (min {result['min_return']:.1f}, "
+         f"{laps}/{len(episodes)} laps, {under} under 700)"),
     ]  # fmt: skip
 
 

@@ -164,18 +164,13 @@ def pieces(data: Path, pairs: int) -> dict[str, list[tuple[float, float]]]:
 
     shrunk = _area_resize(to_unit(), 48)
 
-    def optimiser_step(optimiser: torch.optim.Optimizer):
-        def step(i: int) -> None:
-            optimiser.step()
-
-        return step
-
-    adam = {}
+    adam = {}  # each form's optimiser.step over gradients drawn once
     for form, cls in (("old", _UnfusedAdam), ("new", FeedForwardPolicy)):
         policy = quickstart_policy(cls)
         for parameter in policy.parameters():
             parameter.grad = torch.randn_like(parameter)
-        adam[form] = optimiser_step(policy.configure_optimizers())
+        optimiser = policy.configure_optimizers()
+        adam[form] = lambda i, step=optimiser.step: step()
 
     def _old_standardised(x: torch.Tensor) -> torch.Tensor:  # Tensor.std's one pass
         return (x - x.mean(dim=(2, 3), keepdim=True)) / x.std(dim=(2, 3), keepdim=True).clamp_min(_FRAME_MIN_STD)

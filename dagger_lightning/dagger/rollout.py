@@ -609,8 +609,10 @@ class _Lane:
         with _workers_alive(self.envs):
             if self.asynchronous:
                 out = self.envs.step_wait()
+            elif self.slots.live:  # the slots without an episode are left alone
+                out = self.envs.step(self.actions, self.slots.idle)
             else:
-                out = self.envs.step(self.actions, self.slots.idle) if self.slots.live else self.envs.step(self.actions)
+                out = self.envs.step(self.actions)
         self.in_flight = False
         obs, reward, terminated, truncated, info = out
         seen = _Privileged.of(info)

@@ -375,18 +375,22 @@ def labels_of(run: RunData) -> int:
     return int(rounds[-1].get("dataset_size", 0)) if rounds else 0
 
 
-def best_checkpoint_labels(run: RunData) -> int:
-    """The labels best.ckpt trained on: those of the round it holds (``selected_round``; in
-    histories from before it, the first round with the best validation score)."""
+def best_checkpoint_record(run: RunData) -> dict | None:
+    """The history record of the round best.ckpt holds (``selected_round``; in histories
+    from before it, the first round with the best validation score), or None without rounds."""
     rounds = run.history.get("rounds", [])
     if not rounds:
-        return 0
+        return None
     if "selected_round" in rounds[-1]:
-        best = next(h for h in rounds if int(h["round"]) == int(rounds[-1]["selected_round"]))
-    else:
-        scores = [h.get("selection_score", h.get("return_mean", -np.inf)) for h in rounds]
-        best = rounds[int(np.argmax(scores))]  # the first of equal scores: a tie does not replace best.ckpt
-    return int(best.get("labels_total", best.get("dataset_size", 0)))
+        return next(h for h in rounds if int(h["round"]) == int(rounds[-1]["selected_round"]))
+    scores = [h.get("selection_score", h.get("return_mean", -np.inf)) for h in rounds]
+    return rounds[int(np.argmax(scores))]  # the first of equal scores: a tie does not replace best.ckpt
+
+
+def best_checkpoint_labels(run: RunData) -> int:
+    """The labels best.ckpt trained on: those of the round it holds."""
+    best = best_checkpoint_record(run)
+    return 0 if best is None else int(best.get("labels_total", best.get("dataset_size", 0)))
 
 
 def _was_validated(record: dict) -> bool:

@@ -253,7 +253,7 @@ def test_a_palette_some_seeds_lack_pools_the_runs_that_have_it():
 
 
 def test_best_checkpoint_labels_follow_the_round_best_ckpt_holds():
-    from dagger_lightning.report import RunData, best_checkpoint_labels
+    from dagger_lightning.report import RunData, best_checkpoint_labels, best_checkpoint_record
 
     rounds = [{"round": float(i), "selection_score": score, "return_mean": score, "labels_total": 1000.0 * (i + 1)}
               for i, score in enumerate([500.0, 920.0, 915.0])]  # fmt: skip
@@ -261,6 +261,8 @@ def test_best_checkpoint_labels_follow_the_round_best_ckpt_holds():
     assert best_checkpoint_labels(run(rounds)) == 2000  # a history from before selected_round: the best score
     kept = [{**r, "selected_round": 2.0 if r["round"] == 2 else r["round"]} for r in rounds]  # a margin kept round 2
     assert best_checkpoint_labels(run(kept)) == 3000
+    assert best_checkpoint_record(run(kept))["round"] == 2 and best_checkpoint_record(run(rounds))["round"] == 1
+    assert best_checkpoint_record(run([])) is None and best_checkpoint_labels(run([])) == 0
 
 
 def test_rounds_before_validate_from_have_no_return_and_the_report_skips_them(swept, tmp_path):

@@ -1,16 +1,25 @@
 """The robust-learners table: one row per run of ``run_recipe.sh``, from the committed files.
 
     python docs/results/robust/ablations.py collect-decoupled/0 mixture-only/0 jitter-only/0
+    python docs/results/robust/ablations.py quickstart-attention/0,1,2   # one row over three seeds
+    python docs/results/robust/ablations.py netrand-only-seeded/0+quickstart-feedforward/1,2
 
 Each cell is best.ckpt on the test seeds (40 episodes on normal, 20 on the others, from seed
 1000): mean ± std (min, laps finished). Beside them, the fit's wall time (``wall_time.txt``),
 the labels best.ckpt trained on and the labels the run collected (``history.json``).
+
+A row of several training seeds (``NAME/0,1,2``, or runs joined by ``+`` where one recipe's
+seeds sit under two names) holds the mean of the per-seed means ± their std, the lowest
+episode and the laps of all seeds; its fit time and labels are the seeds' means. A palette
+that one of the seeds lacks is left empty.
 """
 
 import argparse
 import json
 import re
 from pathlib import Path
+
+import numpy as np
 
 from dagger_lightning import report
 from dagger_lightning.envs import PALETTE_NAMES
@@ -29,27 +38,76 @@ def cell(path: Path) -> str:
             f"{round(e['lap_rate'] * episodes)}/{episodes})")  # fmt: skip
 
 
-def fit_seconds(folder: Path) -> str:
-    """The fit's wall time: the sum of the fit lines (a resumed fit writes one per part)."""
+def _fit_total(folder: Path) -> int | None:
+    """The fit's seconds: the sum of the fit lines (a resumed fit writes one per part)."""
     text = (folder / "wall_time.txt").read_text() if (folder / "wall_time.txt").is_file() else ""
     seconds = [int(s) for s in re.findall(r"^(?:seed \d+ )?fit.*?: (\d+) s$", text, flags=re.M)]
-    return f"{sum(seconds) // 60}m{sum(seconds) % 60:02d}s" if seconds else "—"
+    return sum(seconds) if seconds else None
+
+
+def fit_seconds(folder: Path) -> str:
+    """The fit's wall time as minutes and seconds."""
+    total = _fit_total(folder)
+    return "—" if total is None else f"{total // 60}m{total % 60:02d}s"
+
+
+def folders(run: str) -> list[Path]:
+    """The seed folders a row argument names: ``NAME/SEED``, ``NAME/0,1,2``, joined by ``+``."""
+    out = []
+    for part in run.split("+"):
+        name, _, seeds = part.partition("/")
+        out += [HERE / name / f"seed{seed}" for seed in seeds.split(",")]
+    missing = [str(f) for f in out if not (f / "history.json").is_file()]
+    if missing:
+        raise SystemExit(
+            f"{run!r}: no run_recipe.sh results in {', '.join(missing)}; give NAME/SEED of one under {HERE}."
+        )
+    return out
+
+
+def labels(folder: Path) -> tuple[int, int]:
+    """(labels best.ckpt trained on, labels collected)."""
+    run_data = report.load_run(folder)
+    last = run_data.history["rounds"][-1]
+    return report.best_checkpoint_labels(run_data), int(last.get("labels_total", last.get("dataset_size", 0)))
+
+
+def pooled_cell(paths: list[Path]) -> str:
+    """Several seeds' files: the mean of their means ± the std of the means (min, laps)."""
+    if not all(p.is_file() for p in paths):
+        return "—"
+    runs = [json.loads(p.read_text()) for p in paths]
+    means = np.array([r["mean_return"] for r in runs])
+    episodes = [e for r in runs for e in r["episodes"]]
+    laps = sum(e["lap_finished"] for e in episodes)
+    return (f"{means.mean():.1f} ± {means.std(ddof=1):.1f} ({min(r['min_return'] for r in runs):.0f}, "
+            f"{laps}/{len(episodes)})")  # fmt: skip
 
 
 def row(run: str) -> list[str]:
-    name, seed = run.split("/")
-    folder = HERE / name / f"seed{seed}"
-    run_data = report.load_run(folder)
-    last = run_data.history["rounds"][-1]
-    collected = int(last.get("labels_total", last.get("dataset_size", 0)))
-    labels = f"{report.best_checkpoint_labels(run_data):,} / {collected:,}"
-    return [f"{name} (seed {seed})", *(cell(folder / f"eval_best_{p}.json") for p in PALETTES),
-            fit_seconds(folder), labels]  # fmt: skip
+    seeds = folders(run)
+    counted = np.array([labels(f) for f in seeds]).mean(axis=0).round().astype(int)
+    if len(seeds) == 1:
+        cells = [cell(seeds[0] / f"eval_best_{p}.json") for p in PALETTES]
+        fit = fit_seconds(seeds[0])
+    else:
+        cells = [pooled_cell([f / f"eval_best_{p}.json" for f in seeds]) for p in PALETTES]
+        seconds = [_fit_total(f) for f in seeds]
+        fit = "—" if None in seconds else f"{int(np.mean(seconds)) // 60}m{int(np.mean(seconds)) % 60:02d}s (mean)"
+    by_name: dict[str, list[str]] = {}
+    for f in seeds:
+        by_name.setdefault(f.parent.name, []).append(f.name[4:])
+    title = " + ".join(f"{name} (seed{'s' * (len(s) > 1)} {', '.join(s)})" for name, s in by_name.items())
+    return [title, *cells, fit, f"{counted[0]:,} / {counted[1]:,}"]
 
 
 if __name__ == "__main__":
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("runs", nargs="+", help="NAME/SEED: docs/results/robust/NAME/seedSEED")
+    parser.add_argument(
+        "runs",
+        nargs="+",
+        help="NAME/SEED (docs/results/robust/NAME/seedSEED), NAME/0,1,2 or A/0+B/1,2 for one row over seeds",
+    )
     args = parser.parse_args()
     header = ["run", *PALETTES, "fit", "labels (best.ckpt / collected)"]
     print("\n".join(report._table(header, [row(r) for r in args.runs])))

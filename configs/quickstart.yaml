@@ -3,9 +3,10 @@
 # configs/robust.yaml on normal colours only (the paper's protocol), with netrand (a fresh random
 # 3x3 convolution on half of each training batch's frames) for its colour jitter: each frame
 # standardised by its own channel statistics, rollouts collected with argmax steering and
-# validated/tested with the expected one, best.ckpt from round 2 on.
+# validated/tested with the expected one, best.ckpt from round 3 on (robust.yaml: round 2).
 # Measured (2026-12-18, 2 cores, `fit --config configs/robust.yaml --dagger.seed S --dagger.palette
-# normal --model.augment "[netrand]"`, the same settings to the digit; docs/results/robust/netrand-only-seeded/):
+# normal --model.augment "[netrand]"`, the same settings to the digit but validation from round 2;
+# docs/results/robust/netrand-only-seeded/):
 # fits of 8m17s-10m19s on a slow hour; best.ckpt on test seeds 1000-1039 (`evaluate --episodes 40 --seed 1000`):
 # seed 0 922.2 +- 8.5 (min 901.2, 40/40 laps), seed 1 919.3 +- 10.1 (min 892.7, 38/40), seed 2
 # 903.1 +- 99.2 (min 303.6, 37/40): 914.9 +- 10.3 over seeds 0-2 (std of the three means), 1 of 120
@@ -18,6 +19,9 @@
 # 917.0 +- 31.8 (min 729.4, 38/40, none under 700); another draw (the standardisation moved the floats).
 # With the fused AdamW (2026-12-20 03:33 UTC, the same command): fit 6.9 min + evaluate 1.3 min,
 # 915.5 +- 34.6 (min 706.0, 38/40, none under 700).
+# With validation from round 3 (2026-12-20 06:46 UTC, fit then `make run`'s evaluate, alone on the cores, a slow
+# hour; docs/results/robust/quickstart-validate-from-3/): best.ckpt round 6, 915.5 +- 34.6 as at 03:33 to the digit;
+# validation 74 s for 4 rounds, fit 7.9 min + evaluate 1.0 min, rollouts 181 s against 133 s at 03:33.
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).
@@ -42,7 +46,7 @@ dagger:
   beta: exponential
   beta_decay: 0.3  # beta 1, 0.3, 0.09, ...: the learner drives from round 1 on
   collect_decode: argmax
-  validate_from: 2
+  validate_from: 3  # round 2 validated best in 4 of 44 runs (docs/results/robust.md); a fifth less validation
   seed: 0
 trainer:
   default_root_dir: runs/quickstart

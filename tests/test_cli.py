@@ -37,7 +37,7 @@ def fit(tmp_path, *flags):
             ["--dagger.method", "forward-training", "--dagger.rounds", "1", "--dagger.validate_from", "0"],
             "forward-training needs at least 2 rounds",
         ),
-        (["--dagger.rounds", "2"], "--dagger.validate_from must be below --dagger.rounds (2), got 2"),
+        (["--dagger.rounds", "2"], "--dagger.validate_from must be below --dagger.rounds (2), got 3"),
     ],
 )
 def test_bad_fit_input(tmp_path, flags, message):

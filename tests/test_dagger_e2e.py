@@ -23,7 +23,7 @@ TINY = [
     "--dagger.num_envs", "1",
     "--dagger.beta", "exponential",
     "--dagger.beta_decay", "0.5",
-    "--dagger.validate_from", "0",  # the quickstart validates from round 2; these runs have 2 rounds
+    "--dagger.validate_from", "0",  # the quickstart validates from round 3; these runs have 2 rounds
     "--data.val_every", "2",
     "--trainer.enable_progress_bar", "false",
 ]  # fmt: skip

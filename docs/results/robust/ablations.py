@@ -45,10 +45,8 @@ def _fit_total(folder: Path) -> int | None:
     return sum(seconds) if seconds else None
 
 
-def fit_seconds(folder: Path) -> str:
-    """The fit's wall time as minutes and seconds."""
-    total = _fit_total(folder)
-    return "—" if total is None else f"{total // 60}m{total % 60:02d}s"
+def _minutes(seconds: float | None) -> str:
+    return "—" if seconds is None else f"{int(seconds) // 60}m{int(seconds) % 60:02d}s"
 
 
 def folders(run: str) -> list[Path]:
@@ -68,8 +66,7 @@ def folders(run: str) -> list[Path]:
 def labels(folder: Path) -> tuple[int, int]:
     """(labels best.ckpt trained on, labels collected)."""
     run_data = report.load_run(folder)
-    last = run_data.history["rounds"][-1]
-    return report.best_checkpoint_labels(run_data), int(last.get("labels_total", last.get("dataset_size", 0)))
+    return report.best_checkpoint_labels(run_data), report.labels_of(run_data)
 
 
 def pooled_cell(paths: list[Path]) -> str:
@@ -89,11 +86,11 @@ def row(run: str) -> list[str]:
     counted = np.array([labels(f) for f in seeds]).mean(axis=0).round().astype(int)
     if len(seeds) == 1:
         cells = [cell(seeds[0] / f"eval_best_{p}.json") for p in PALETTES]
-        fit = fit_seconds(seeds[0])
+        fit = _minutes(_fit_total(seeds[0]))
     else:
         cells = [pooled_cell([f / f"eval_best_{p}.json" for f in seeds]) for p in PALETTES]
         seconds = [_fit_total(f) for f in seeds]
-        fit = "—" if None in seconds else f"{int(np.mean(seconds)) // 60}m{int(np.mean(seconds)) % 60:02d}s (mean)"
+        fit = "—" if None in seconds else f"{_minutes(np.mean(seconds))} (mean)"
     by_name: dict[str, list[str]] = {}
     for f in seeds:
         by_name.setdefault(f.parent.name, []).append(f.name[4:])

@@ -39,6 +39,7 @@ EXTRA_COMMANDS = {
     "evaluate": "measure the expert or a checkpoint on test seeds, on one palette or all",
     "report": "the paper's tables and graphs from finished runs",
     "sweep": "the paper's experiments (4 architectures x regularisation, DAgger vs BC), then the report",
+    "ensemble": "fit one recipe over several training seeds, then evaluate their best.ckpt as one policy",
     "export": "write a run's aggregate as a Minari dataset (fit --data.minari_dataset trains from one)",
     "drive": "the learner drives, you take over with the arrow keys; your takeovers become training data",
 }
@@ -126,6 +127,11 @@ class DaggerCLI(LightningCLI):
         model = config.model
         init_args = dict(vars(model.init_args)) if model.get("init_args") else {}
         checkpoint = check_checkpoint_matches(ckpt_path, model.class_path, init_args)
+        if subcommand == "fit" and "optimizer_states" not in checkpoint:
+            raise ValueError(
+                f"--ckpt_path {str(ckpt_path)!r} holds weights only (a --dagger.keep_rounds round), not a point to "
+                "resume from; resume from last.ckpt, or drive it with `evaluate --ckpt_path`."
+            )
         hparams = constructor_arguments(checkpoint["hyper_parameters"])
         if "trunk" in checkpoint:  # an injected trunk is no hyperparameter; the checkpoint names it
             hparams["trunk"] = checkpoint["trunk"]
@@ -211,6 +217,8 @@ def _extra_command(name: str):
         from dagger_lightning.export import main
     elif name == "drive":
         from dagger_lightning.drive import main
+    elif name == "ensemble":
+        from dagger_lightning.ensemble import main
     else:
         from dagger_lightning.sweep import main
     return main

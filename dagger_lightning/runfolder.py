@@ -25,6 +25,7 @@ from dagger_lightning.faults import crash_point
 CHECKPOINT_DIRNAME = "checkpoints"
 BEST_CHECKPOINT = "best.ckpt"
 LAST_CHECKPOINT = "last.ckpt"
+ROUND_CHECKPOINT = "round{}.ckpt"  # --dagger.keep_rounds: one per validated round, weights only
 DATA_DIRNAME = "data"
 HISTORY_FILE = "history.json"
 HISTORY_VERSION = 1

@@ -111,7 +111,8 @@ def _add_wall_time(output: Path, seconds: float) -> float:
     return total
 
 
-def _finished(folder: Path) -> bool:
+def fit_finished(folder: Path) -> bool:
+    """Whether the run folder holds a finished fit (its history says so)."""
     path = folder / HISTORY_FILE
     return path.is_file() and json.loads(path.read_text()).get("finished", False)
 
@@ -142,7 +143,8 @@ def _evaluate_command(folder: Path, episodes: int, max_episode_steps: int) -> li
     ]  # fmt: skip
 
 
-def _run(command: list[str], log: Path) -> bool:
+def run_logged(command: list[str], log: Path) -> bool:
+    """Run ``command`` with its output appended to ``log``; whether it succeeded."""
     with open(log, "a") as f:
         f.write(f"$ {' '.join(command)}\n")
         f.flush()
@@ -176,7 +178,7 @@ def _sweep(output, runs, episodes, max_episode_steps, fit_flags, dry_run) -> int
     for i, run in enumerate(runs, 1):
         folder = output / run.name
         steps = []
-        if not _finished(folder):
+        if not fit_finished(folder):
             steps.append(("fit", _fit_command(run, folder, fit_flags or [])))
         if run.evaluate and not (folder / EVALUATION_FILE).is_file():
             steps.append(("evaluate", _evaluate_command(folder, episodes, max_episode_steps)))
@@ -187,7 +189,7 @@ def _sweep(output, runs, episodes, max_episode_steps, fit_flags, dry_run) -> int
             folder.mkdir(parents=True, exist_ok=True)
             start = time.perf_counter()
             print(f"[{i}/{len(runs)}] {run.name}: {kind} ...", flush=True)
-            ok = _run(command, folder / "sweep.log")
+            ok = run_logged(command, folder / "sweep.log")
             elapsed = time.perf_counter() - start
             _add_wall_time(output, elapsed)  # after every step: a sweep stopped mid-way keeps its time
             print(f"[{i}/{len(runs)}] {run.name}: {kind} {'done' if ok else 'FAILED'} "

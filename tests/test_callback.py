@@ -30,6 +30,12 @@ def test_collect_decode_is_checked():
         DAggerCallback(collect_decode="argmax", method="smile")
 
 
+def test_keep_rounds_is_refused_under_forward_training():
+    assert DAggerCallback(keep_rounds=True).keep_rounds
+    with pytest.raises(ValueError, match="drop --dagger.keep_rounds or use another --dagger.method"):
+        DAggerCallback(keep_rounds=True, method="forward-training", rounds=2)
+
+
 def _selected(scores, margin):
     best, kept = float("-inf"), None
     for i, score in enumerate(scores):

@@ -38,6 +38,10 @@ def fit(tmp_path, *flags):
             "forward-training needs at least 2 rounds",
         ),
         (["--dagger.rounds", "2"], "--dagger.validate_from must be below --dagger.rounds (2), got 3"),
+        (
+            ["--dagger.method", "forward-training", "--dagger.keep_rounds", "true", "--dagger.collect_decode", "null"],
+            "forward training drives a network per segment (best.ckpt holds them all); drop --dagger.keep_rounds",
+        ),
     ],
 )
 def test_bad_fit_input(tmp_path, flags, message):
@@ -90,7 +94,8 @@ def test_top_level_help_lists_every_command(capsys):
         out = capsys.readouterr().out
         assert out.startswith("usage: ") and "COMMAND [--help]" in out.splitlines()[0]
         commands = [line.split()[0] for line in out.split("commands:")[1].splitlines() if line.startswith("  ")]
-        assert commands == ["fit", "validate", "test", "predict", "evaluate", "report", "sweep", "export", "drive"]
+        assert commands == ["fit", "validate", "test", "predict", "evaluate", "report", "sweep", "ensemble", "export",
+                            "drive"]  # fmt: skip
 
 
 # The class-path-only configs compose alike; recurrent stands for them, PilotNet overrides more.
@@ -105,3 +110,26 @@ def test_each_architecture_config_composes_with_the_quickstart(name):
     policy = getattr(importlib.import_module(module), cls)(**config["model"]["init_args"])  # builds at its input size
     decode = config["dagger"]["collect_decode"]  # the callback refuses argmax collection for a regressor
     assert decode is None or reads_steering_classes(policy), f"{name}: collect_decode {decode} needs steering classes"
+
+
+@pytest.mark.parametrize(
+    "flags, message",
+    [
+        (["--config", "configs/none.yaml"], "--config 'configs/none.yaml' does not exist"),
+        (["--seeds", "1", "1"], "--seeds needs at least 2 distinct seeds >= 0, got 1 1"),
+        (["--seeds", "4"], "--seeds needs at least 2 distinct seeds >= 0, got 4"),
+        (["--seed", "4"], "--seed is ambiguous here: give the training seeds as --seeds"),
+        (["--dagger.seed", "4"], "--dagger.seed, --trainer.default_root_dir and --ckpt_path are set per seed"),
+        (["--ckpt_path", "last"], "--dagger.seed, --trainer.default_root_dir and --ckpt_path are set per seed"),
+        (["--palette", "pink"], "Unknown --palette 'pink'; valid: normal, green"),
+        (["--max_episode_steps", "0"], "--episodes and --max_episode_steps must be at least 1, got 20 and 0"),
+        (["--test_seed", "600000"], "Evaluation seeds 600000..600019 leave the test range"),
+    ],
+)
+def test_bad_ensemble_input_is_one_sentence_before_any_fit(tmp_path, capsys, flags, message):
+    from dagger_lightning.ensemble import main
+
+    config = [] if "--config" in flags else ["--config", "configs/quickstart.yaml"]
+    assert main([*config, "--output", str(tmp_path / "ensemble"), *flags]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "ensemble").exists()  # nothing fitted, no folder made

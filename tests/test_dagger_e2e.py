@@ -44,7 +44,7 @@ def fit(root, *extra, wandb=False):
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("dagger")
-    fit(root, wandb=True)
+    fit(root, "--dagger.keep_rounds", "true", wandb=True)
     return root
 
 
@@ -89,6 +89,52 @@ def test_evaluate_reads_the_best_checkpoint(run, tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     result = json.loads(out.read_text())
     assert result["episodes"][0]["length"] == 60 and "mean_return" in result
+
+
+def test_kept_rounds_hold_what_was_validated_and_drive_as_one_ensemble(run, tmp_path):
+    folder = run / "checkpoints"
+    rounds = [folder / f"round{i}.ckpt" for i in (0, 1)]  # validate_from 0: both rounds validated
+    history = json.loads((run / "history.json").read_text())
+    selected = int(history["rounds"][-1]["selected_round"])
+    kept, best = (torch.load(p, weights_only=True) for p in (rounds[selected], folder / "best.ckpt"))
+    assert "optimizer_states" not in kept and "callbacks" not in kept  # weights, not a resume point
+    assert kept["state_dict"].keys() == best["state_dict"].keys()
+    assert all(torch.equal(kept["state_dict"][k], best["state_dict"][k]) for k in best["state_dict"])
+    out = tmp_path / "ensemble.json"
+    cmd = [sys.executable, "-m", "dagger_lightning", "evaluate", "--ckpt_path", *map(str, rounds),
+           "--episodes", "1", "--max_episode_steps", "60", "--output", str(out), "--no_progress"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(out.read_text())
+    assert result["policy"] == " + ".join(map(str, rounds)) and result["members"] == 2
+    assert result["episodes"][0]["length"] == 60
+    for bad, message in ((tmp_path / "missing.ckpt", "missing.ckpt' does not exist"), (rounds[1], "twice")):
+        cmd[cmd.index("--ckpt_path") + 1] = str(bad)
+        done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+        assert done.returncode == 2 and message in done.stderr, done.stderr[-2000:]
+    resume = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, *NO_WANDB,
+              "--trainer.default_root_dir", str(tmp_path / "resumed"), "--ckpt_path", str(rounds[1])]  # fmt: skip
+    done = subprocess.run(resume, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and "holds weights only (a --dagger.keep_rounds round)" in done.stderr
+
+
+def test_ensemble_fits_each_seed_once_and_drives_their_best_checkpoints_as_one(run, tmp_path):
+    out = tmp_path / "ensemble"
+    shutil.copytree(run, out / "seed0")  # a finished fit of seed 0: kept, not fitted again
+    stamp = (out / "seed0" / "checkpoints" / "best.ckpt").stat().st_mtime_ns
+    cmd = [sys.executable, "-m", "dagger_lightning", "ensemble", *TINY, *NO_WANDB, "--seeds", "0", "1",
+           "--output", str(out), "--episodes", "1", "--max_episode_steps", "60"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-3000:]
+    assert "seed 0: fitted (" in done.stdout and "seed 1: fitted in" in done.stdout
+    assert (out / "seed0" / "checkpoints" / "best.ckpt").stat().st_mtime_ns == stamp
+    bests = [out / f"seed{k}" / "checkpoints" / "best.ckpt" for k in (0, 1)]
+    result = json.loads((out / "evaluation.json").read_text())
+    assert result["policy"] == " + ".join(map(str, bests)) and result["members"] == 2
+    assert result["episodes"][0]["length"] == 60
+    assert json.loads((out / "seed1" / "history.json").read_text())["dagger"]["seed"] == 1
+    first, second = (torch.load(p, weights_only=True)["state_dict"] for p in bests)
+    assert any(not torch.equal(first[k], second[k]) for k in first)  # two seeds, two learners
 
 
 def test_resume_ends_with_the_same_aggregate(run, tmp_path):

@@ -418,3 +418,53 @@ def test_a_policy_pickles_without_its_compiled_forward():
     copy = pickle.loads(pickle.dumps(policy))
     assert copy._compiled_forward is None and policy._compiled_forward is not None
     assert all(torch.equal(a, b) for a, b in zip(policy.state_dict().values(), copy.state_dict().values()))
+
+
+def test_an_ensemble_acts_on_the_mean_of_its_members_log_probabilities():
+    from dagger_lightning.models import FeedForwardPolicy
+    from dagger_lightning.models.ensemble import EnsemblePolicy
+
+    torch.manual_seed(0)
+    a, b = FeedForwardPolicy().eval(), FeedForwardPolicy().eval()  # two draws of the weights
+    obs = _frames(16, seed=3).numpy()
+    mean = [(x + y) / 2 for x, y in zip(a.log_probabilities(obs), b.log_probabilities(obs))]
+    both = EnsemblePolicy([a, b]).act(obs)
+    np.testing.assert_array_equal(both, a._actions(mean))
+    assert not np.allclose(both, a.act(obs)) and not np.allclose(both, b.act(obs))
+    np.testing.assert_allclose(EnsemblePolicy([a, a]).act(obs), a.act(obs), atol=1e-6)  # one member twice: itself
+    with steering_read_as(a, "argmax"), steering_read_as(b, "argmax"):
+        # The mean is read as the members read their heads: here the most likely buckets.
+        assert set(np.round(EnsemblePolicy([a, b]).act(obs)[:, 0], 6)) <= set(np.round(a.steering_values.numpy(), 6))
+    with steering_read_as(a, "argmax"), pytest.raises(ValueError, match="read their steering differently"):
+        EnsemblePolicy([a, b])  # a reads argmax inside the block, b its own expected
+
+
+def test_an_ensemble_of_pilotnets_averages_their_actions():
+    from dagger_lightning.models import PilotNetPolicy
+    from dagger_lightning.models.ensemble import EnsemblePolicy
+
+    torch.manual_seed(0)
+    a, b = PilotNetPolicy().eval(), PilotNetPolicy().eval()
+    obs = _frames(8, seed=4).numpy()
+    np.testing.assert_allclose(EnsemblePolicy([a, b]).act(obs), (a.act(obs) + b.act(obs)) / 2, atol=1e-6)
+    with pytest.raises(TypeError, match="regresses its action"):
+        a.log_probabilities(obs)
+
+
+@pytest.mark.parametrize(
+    "members, message",
+    [
+        (lambda: [ARCHITECTURES["feedforward"]()], "at least 2 policies, got 1"),
+        (lambda: [ARCHITECTURES["feedforward"](), ARCHITECTURES["feedforward"](steering_buckets=7)], "one action set"),
+        (lambda: [ARCHITECTURES["feedforward"](), ARCHITECTURES["pilotnet"]()], "cannot mix classification"),
+        (
+            lambda: [ARCHITECTURES["feedforward"](steering_decode="argmax"), ARCHITECTURES["feedforward"]()],
+            "read their steering differently",
+        ),
+    ],
+)
+def test_an_ensemble_refuses_members_that_cannot_drive_as_one(members, message):
+    from dagger_lightning.models.ensemble import EnsemblePolicy
+
+    with pytest.raises(ValueError, match=message):
+        EnsemblePolicy(members())

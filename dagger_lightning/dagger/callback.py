@@ -56,6 +56,7 @@ from dagger_lightning.runfolder import (
     HISTORY_VERSION,
     LAST_CHECKPOINT,
     MEDIA_DIRNAME,
+    ROUND_CHECKPOINT,
     atomic_write_bytes,
     remove_unfinished_writes,
 )
@@ -152,6 +153,10 @@ class DAggerCallback(L.Callback):
             this many test seeds (from ``seeds.TEST_BASE``) of the first validation
             palette, for the curve of test return against labels; reported only,
             never used to choose anything. 0 (the default) skips it.
+        keep_rounds: also write each validated round's policy to ``checkpoints/round{i}.ckpt``
+            (weights and hyperparameters, no resume state), so that ``evaluate --ckpt_path``
+            can drive an ensemble of the run's rounds. Off by default; not with
+            ``forward-training``, whose learner is one network per segment.
     """
 
     def __init__(
@@ -180,6 +185,7 @@ class DAggerCallback(L.Callback):
         selection_margin: float = 0.0,
         validate_from: int = 0,
         test_episodes: int = 0,
+        keep_rounds: bool = False,
     ) -> None:
         super().__init__()
         _check_at_least(1, epochs_per_round=epochs_per_round, episodes_per_round=episodes_per_round,
@@ -213,6 +219,7 @@ class DAggerCallback(L.Callback):
         self.seed = seed
         self.log_video = log_video
         self.test_episodes = test_episodes
+        self.keep_rounds = keep_rounds
         self.method = make_method(
             method, seed, rounds, max_episode_steps, hg_distance=hg_distance, hg_heading=hg_heading,
             ensemble_threshold=ensemble_threshold, ensemble_rate=ensemble_rate, smile_alpha=smile_alpha,
@@ -228,6 +235,11 @@ class DAggerCallback(L.Callback):
                     f"not {self.method.name} (it drives copies of earlier learners)."
                 )
         self.collect_decode = collect_decode
+        if keep_rounds and self.method.name == "forward-training":
+            raise ValueError(
+                "--dagger.keep_rounds keeps one network per round, but forward training drives a network per "
+                "segment (best.ckpt holds them all); drop --dagger.keep_rounds or use another --dagger.method."
+            )
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written
@@ -645,6 +657,9 @@ class DAggerCallback(L.Callback):
         self._log(trainer, record)
         if improved:
             trainer.save_checkpoint(self.checkpoint_dir(trainer) / BEST_CHECKPOINT, weights_only=False)
+        if self.keep_rounds:
+            path = self.checkpoint_dir(trainer) / ROUND_CHECKPOINT.format(round_index)
+            trainer.save_checkpoint(path, weights_only=True)
         if trainer.is_global_zero:
             self._log_media(trainer, pl_module, results[0].video, round_index)
         by_palette = ", ".join(f"{p} {m:.1f}" for p, m in palette_means.items())

@@ -13,6 +13,7 @@ import argparse
 import json
 import sys
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -63,7 +64,7 @@ def _attention_maps(learner, frames: np.ndarray, steps: np.ndarray) -> np.ndarra
 def evaluate(
     *,
     policy: str | None = "expert",
-    ckpt_path: str | None = None,
+    ckpt_path: str | Path | Sequence[str | Path] | None = None,
     palette: str = "normal",
     episodes: int = 20,
     seed: int = TEST_BASE,
@@ -79,7 +80,9 @@ def evaluate(
 ) -> dict[str, Any]:
     """Evaluate one policy on one palette; returns the contract's JSON object.
 
-    ``num_envs`` None runs two envs per available core, in one env worker per core. With ``env_cache`` (a
+    Several ``ckpt_path`` entries drive as one ensemble (``models.ensemble``: the mean of
+    their log-probabilities). ``num_envs`` None runs two envs per available core, in one
+    env worker per core. With ``env_cache`` (a
     dict the caller closes), the env workers are kept there and reused by the next
     call (``--palette all``: every palette in the same workers, started once; an
     episode's palette is a reset argument, so the episodes are the same).
@@ -99,9 +102,15 @@ def evaluate(
     if ckpt_path is not None:
         from dagger_lightning.dagger.methods import load_learner
 
-        learner = load_learner(ckpt_path)
-        name = str(ckpt_path)
-        parts = getattr(learner, "segments", [learner])  # a forward-training run's frozen networks
+        paths = [ckpt_path] if isinstance(ckpt_path, (str, Path)) else list(ckpt_path)
+        names = [str(Path(p)) for p in paths]
+        twice = [name for i, name in enumerate(names) if name in names[:i]]
+        if twice:
+            raise ValueError(f"--ckpt_path names {twice[0]!r} twice; an ensemble takes each checkpoint once.")
+        learners = [load_learner(p) for p in paths]
+        # A forward-training run's learner acts through its frozen networks (segments).
+        parts = [part for one in learners for part in getattr(one, "segments", [one])]
+        name = " + ".join(map(str, paths))
         if steering_decode is not None:
             if steering_decode not in STEERING_DECODES:
                 raise ValueError(
@@ -113,13 +122,21 @@ def evaluate(
         if test_draws:
             from dagger_lightning.models.base import reads_steering_classes
 
-            if test_draws < 0 or not all(reads_steering_classes(part) for part in parts):
+            regressors = [part for part in parts if not reads_steering_classes(part)]
+            if test_draws < 0 or regressors:
                 raise ValueError(
                     f"--test_draws must be >= 0 and needs a classification policy's checkpoint (not PilotNet); "
-                    f"got {test_draws} for {type(parts[-1]).__name__}."
+                    f"got {test_draws} for {type((regressors or parts)[-1]).__name__}."
                 )
             for part in parts:
                 part.test_draws = test_draws
+        learner = learners[0]
+        if len(learners) > 1:
+            from dagger_lightning.models.ensemble import EnsemblePolicy
+
+            if attention_dir:
+                raise ValueError("--attention draws one network's gates; pass a single --ckpt_path, not an ensemble.")
+            learner = EnsemblePolicy(learners)
     elif steering_decode is not None or test_draws:
         raise ValueError("--steering_decode and --test_draws apply to a learner's checkpoint; pass --ckpt_path PATH.")
     elif policy == "expert":
@@ -191,6 +208,7 @@ def evaluate(
         "steps_per_second": stats["steps"] / max(elapsed, 1e-9),
         "steering_decode": steering_decode,
         "test_draws": test_draws,
+        "members": len(paths) if ckpt_path is not None else None,
     }
 
 
@@ -282,7 +300,11 @@ def build_parser() -> argparse.ArgumentParser:
     who.add_argument(
         "--ckpt_path",
         default=None,
-        help="a checkpoint written by `fit` (best.ckpt, last.ckpt)",
+        nargs="+",
+        metavar="PATH",
+        help="a checkpoint written by `fit` (best.ckpt, last.ckpt); several drive as one ensemble, "
+        "on the mean of their log-probabilities (PilotNets: of their actions): training seeds' best.ckpt, "
+        "or a run's round*.ckpt from --dagger.keep_rounds",
     )
     parser.add_argument("--palette", default="normal", help=f"one of {', '.join(PALETTE_NAMES)}, or all")
     parser.add_argument("--episodes", type=int, default=20, help="episodes per palette (default 20)")

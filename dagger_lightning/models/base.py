@@ -373,6 +373,18 @@ class PolicyModule(L.LightningModule):
                 return self._actions(self._drawn_logits(frames, self.test_draws))
             return self._actions(self(frames))
 
+    @torch.no_grad()
+    def log_probabilities(self, obs: np.ndarray) -> list[torch.Tensor]:
+        """What ``act`` decodes, as distributions: per action head, log-probabilities
+        ``[B, classes]`` of env-native frames (over netrand's draws with ``test_draws``)."""
+        if not reads_steering_classes(self):
+            raise TypeError(f"{type(self).__name__} regresses its action; it has no classes to give probabilities of.")
+        with evaluating(self):
+            frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
+            if self.test_draws:
+                return self._drawn_logits(frames, self.test_draws)
+            return [head.log_softmax(dim=1) for head in self(frames)]
+
     def _drawn_logits(self, frames: torch.Tensor, draws: int) -> list[torch.Tensor]:
         """Per action head, the mean log-probabilities over ``draws`` random convolutions of
         the frames (netrand's Monte Carlo test-time average, Lee et al. 2020), in one batch."""

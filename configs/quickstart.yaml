@@ -22,6 +22,8 @@
 # With validation from round 3 (2026-12-20 06:46 UTC, fit then `make run`'s evaluate, alone on the cores, a slow
 # hour; docs/results/robust/quickstart-validate-from-3/): best.ckpt round 6, 915.5 +- 34.6 as at 03:33 to the digit;
 # validation 74 s for 4 rounds, fit 7.9 min + evaluate 1.0 min, rollouts 181 s against 133 s at 03:33.
+# On a faster hour (2026-12-20 11:11 UTC, `python bench/quickstart.py`, alone on the cores): fit 6.1 min +
+# evaluate 1.0 min = 7.1 min, the same 915.5 +- 34.6 (min 706.0, 38/40, none under 700).
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

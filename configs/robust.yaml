@@ -19,7 +19,11 @@
 # last.ckpt on normal 919.2 (114/120). Against the same recipe collected with expected steering
 # (seeds 0-2, the same test tracks): random +78.7 [-0.6, +159.3], green +66.0 [+8.6, +140.5].
 # These figures predate the per-step seeding of the augmentations (2026-12-18, docs/design.md):
-# the code draws other jitter now, so a rerun is another draw of the same recipe.
+# the code draws other jitter now, so a rerun is another draw of the same recipe. Rerun under
+# today's code (2026-12-20, 2 cores, seeds 0-2, `DEV=0 LAST=1 bash docs/results/robust/run_recipe.sh
+# robust-rounds S --dagger.keep_rounds true`, fits of 7m20s-13m23s): best.ckpt scored lower on every
+# palette, normal 888.3 +- 30.4 over the seeds (95/120 laps: 28, 39 and 28 of 40; most of the lost
+# laps ran out of their 1,000 steps short of the line), random 826.6 +- 15.5; the cause is not found.
 # Earlier forms of the recipe (argmax throughout; expected throughout) and their figures are
 # in docs/results/robust.md, with what did not pay: 15 episodes a round, two in three random
 # (`--dagger.palette "[normal, random, random]"`, seed 0, 2026-12-20) lost every palette but blue.

@@ -64,9 +64,9 @@ def ensemble(
                 print(f"[{i}/{len(seeds)}] seed {k}: fitted ({folder / HISTORY_FILE})", flush=True)
                 continue
             folder.mkdir(parents=True, exist_ok=True)
-            start = time.perf_counter()
-            print(f"[{i}/{len(seeds)}] seed {k}: fit ... (log: {folder / 'ensemble.log'})", flush=True)
             log = folder / "ensemble.log"
+            start = time.perf_counter()
+            print(f"[{i}/{len(seeds)}] seed {k}: fit ... (log: {log})", flush=True)
             if not run_logged(_fit_command(configs, fit_flags or [], k, folder), log):
                 lines = [line for line in log.read_text().splitlines() if line.strip()]
                 print(f"error: the fit of seed {k} failed ({lines[-1] if lines else 'no output'}); its log is "

@@ -97,6 +97,7 @@ def evaluate(
         raise ValueError(f"--episodes must be at least 1, got {episodes}.")
     check_test_seed(seed, episodes)
     learner = None
+    members = None  # how many checkpoints drive (None: a built-in policy)
     transform = None
     expert = None
     if ckpt_path is not None:
@@ -130,8 +131,8 @@ def evaluate(
                 )
             for part in parts:
                 part.test_draws = test_draws
-        learner = learners[0]
-        if len(learners) > 1:
+        learner, members = learners[0], len(learners)
+        if members > 1:
             from dagger_lightning.models.ensemble import EnsemblePolicy
 
             if attention_dir:
@@ -208,7 +209,7 @@ def evaluate(
         "steps_per_second": stats["steps"] / max(elapsed, 1e-9),
         "steering_decode": steering_decode,
         "test_draws": test_draws,
-        "members": len(paths) if ckpt_path is not None else None,
+        "members": members,
     }
 
 

@@ -368,10 +368,7 @@ class PolicyModule(L.LightningModule):
         In steering-only mode gas and brake are 0: the rollout's cruise control sets them.
         """
         with evaluating(self):
-            frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-            if self.test_draws:
-                return self._actions(self._drawn_logits(frames, self.test_draws))
-            return self._actions(self(frames))
+            return self._actions(self._decoded(obs))
 
     @torch.no_grad()
     def log_probabilities(self, obs: np.ndarray) -> list[torch.Tensor]:
@@ -380,10 +377,14 @@ class PolicyModule(L.LightningModule):
         if not reads_steering_classes(self):
             raise TypeError(f"{type(self).__name__} regresses its action; it has no classes to give probabilities of.")
         with evaluating(self):
-            frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-            if self.test_draws:
-                return self._drawn_logits(frames, self.test_draws)
-            return [head.log_softmax(dim=1) for head in self(frames)]
+            outputs = self._decoded(obs)
+            return outputs if self.test_draws else [head.log_softmax(dim=1) for head in outputs]
+
+    def _decoded(self, obs: np.ndarray) -> list[torch.Tensor]:
+        """Per action head, what ``act`` decodes for env-native frames: the logits, or with
+        ``test_draws`` the mean log-probabilities over netrand's draws."""
+        frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
+        return self._drawn_logits(frames, self.test_draws) if self.test_draws else self(frames)
 
     def _drawn_logits(self, frames: torch.Tensor, draws: int) -> list[torch.Tensor]:
         """Per action head, the mean log-probabilities over ``draws`` random convolutions of

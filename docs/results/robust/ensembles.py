@@ -68,15 +68,15 @@ def rounds_table(name: str, seeds: list[str]) -> list[str]:
         run = report.load_run(folder)
         validated = [int(h["round"]) for h in run.history["rounds"] if "return_mean" in h]
         chosen = int(report.best_checkpoint_record(run)["round"])
-        last = folder / "eval_last_normal.json"
-        if chosen == validated[-1]:  # best.ckpt holds the last round: last.ckpt's weights, its episodes
-            last = folder / "eval_best_normal.json"
+        last = folder / ("eval_best_normal.json" if chosen == validated[-1] else "eval_last_normal.json")
+        # (best.ckpt holding the last round has last.ckpt's weights, so its episodes are last.ckpt's)
         for p in PALETTES:
             best = returns(folder / f"eval_best_{p}.json")
             if ensemble[p] is not None and best is not None:
                 against_best[p].append(_paired(ensemble[p], [best]))
-        if returns(last) is not None:
-            against_last.append(_paired(ensemble["normal"], [returns(last)]))
+        last_returns = returns(last)
+        if last_returns is not None:
+            against_last.append(_paired(ensemble["normal"], [last_returns]))
         rows += [
             [f"seed {s}: best.ckpt (round {chosen})", *(cell(folder / f"eval_best_{p}.json") for p in PALETTES)],
             [f"seed {s}: last.ckpt (round {validated[-1]})", cell(last), *("—" for _ in PALETTES[1:])],

@@ -1,6 +1,8 @@
 """Per architecture, in one run: parameters, training samples/s (batch 64), and
 inference ms per frame at batch 1 and 32, plus each one's cost relative to the
-feed-forward CNN; then training samples/s with the speed options (channels-last,
+feed-forward CNN (and the feed-forward CNN as an ensemble of 3 whole networks,
+``--model.ensemble 3 --model.ensemble_trunks true``, at full width and at configs/robust.yaml's
+half width); then training samples/s with the speed options (channels-last,
 bf16 autocast as ``--trainer.precision bf16-mixed`` uses it, ``torch.compile``),
 measured side by side. Part of ``make bench`` (bench/all.py).
 
@@ -50,9 +52,9 @@ def _train_step(policy, optimiser, batch, autocast=None) -> None:
     optimiser.step()
 
 
-def measure(name: str, repeats: int) -> dict[str, float]:
+def measure(name: str, repeats: int, **kwargs) -> dict[str, float]:
     torch.manual_seed(0)
-    policy = ARCHITECTURES[name]()
+    policy = ARCHITECTURES[name](**kwargs)
     optimiser = policy.configure_optimizers()
     batch64 = _batch(policy, 64)
     batch32 = _batch(policy, 32)
@@ -104,26 +106,30 @@ def main() -> None:
     torch.set_num_threads(args.threads)
     quiet()
     results = {name: measure(name, args.repeats) for name in ARCHITECTURES}
+    results["feedforward x3 trunks"] = measure("feedforward", args.repeats, ensemble=3, ensemble_trunks=True)
+    results["robust.yaml: 3 x half"] = measure(
+        "feedforward", args.repeats, ensemble=3, ensemble_trunks=True, channels=(8, 16, 32, 64)
+    )
     base = results["feedforward"]
     print(f"torch {torch.__version__}, {args.threads} threads, input 48x48 (PilotNet 96x96)")
     header = (
-        f"{'architecture':<20} {'params':>9} {'train samples/s':>16} {'act ms/frame b1':>16} "
+        f"{'architecture':<21} {'params':>9} {'train samples/s':>16} {'act ms/frame b1':>16} "
         f"{'act ms/frame b32':>17} {'act b32 vs FF':>14} {'train b32 vs FF':>16}"
     )
     print(header)
     print("-" * len(header))
     for name, r in results.items():
         print(
-            f"{name:<20} {r['params']:>9,} {r['train_sps']:>16.0f} {r['act1_ms']:>16.2f} "
+            f"{name:<21} {r['params']:>9,} {r['train_sps']:>16.0f} {r['act1_ms']:>16.2f} "
             f"{r['act32_ms']:>17.3f} {r['act32_batch_ms'] / base['act32_batch_ms']:>13.2f}x "
             f"{r['train32_ms'] / base['train32_ms']:>15.2f}x"
         )
     variants = VARIANTS + (("compile",) if args.compile else ())
     speed = measure_variants(args.repeats, variants)
     print("\ntraining samples/s (batch 64) by option, relative to fp32 in brackets")
-    print(f"{'architecture':<20}" + "".join(f"{v:>20}" for v in variants))
+    print(f"{'architecture':<21}" + "".join(f"{v:>20}" for v in variants))
     for name, row in speed.items():
-        print(f"{name:<20}" + "".join(f"{row[v]:>12.0f} ({row[v] / row['fp32']:.2f}x)" for v in variants))
+        print(f"{name:<21}" + "".join(f"{row[v]:>12.0f} ({row[v] / row['fp32']:.2f}x)" for v in variants))
 
 
 if __name__ == "__main__":

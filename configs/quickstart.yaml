@@ -1,11 +1,13 @@
 # The README's main job: DAgger on CarRacing on 2 CPU cores, trained on normal colours.
 # python -m dagger_lightning fit --config configs/quickstart.yaml
-# configs/robust.yaml on normal colours only (the paper's protocol), with netrand (a fresh random
+# configs/robust.yaml's one-network form (16-128 channels; robust.yaml now trains three half-width
+# networks) on normal colours only (the paper's protocol), with netrand (a fresh random
 # 3x3 convolution on half of each training batch's frames) for its colour jitter: each frame
 # standardised by its own channel statistics, rollouts collected with argmax steering and
 # validated/tested with the expected one, best.ckpt from round 3 on (robust.yaml: round 2).
 # Measured (2026-12-18, 2 cores, `fit --config configs/robust.yaml --dagger.seed S --dagger.palette
-# normal --model.augment "[netrand]"`, the same settings to the digit but validation from round 2;
+# normal --model.augment "[netrand]"` with robust.yaml as it was then, the same settings to the digit
+# but validation from round 2;
 # docs/results/robust/netrand-only-seeded/):
 # fits of 8m17s-10m19s on a slow hour; best.ckpt on test seeds 1000-1039 (`evaluate --episodes 40 --seed 1000`):
 # seed 0 922.2 +- 8.5 (min 901.2, 40/40 laps), seed 1 919.3 +- 10.1 (min 892.7, 38/40), seed 2

@@ -112,6 +112,17 @@ def test_each_architecture_config_composes_with_the_quickstart(name):
     assert decode is None or reads_steering_classes(policy), f"{name}: collect_decode {decode} needs steering classes"
 
 
+def test_the_robust_config_builds_three_whole_networks_under_one_policy():
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/robust.yaml", "--print_config"]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-1500:]
+    config = yaml.safe_load(done.stdout)
+    module, _, cls = config["model"]["class_path"].rpartition(".")
+    policy = getattr(importlib.import_module(module), cls)(**config["model"]["init_args"])
+    assert policy.ensemble_size == 3 and len(policy.ensemble_trunks) == 2
+    assert config["dagger"]["palette"] == ["normal", "random"]
+
+
 @pytest.mark.parametrize(
     "flags, message",
     [

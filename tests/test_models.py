@@ -468,3 +468,43 @@ def test_an_ensemble_refuses_members_that_cannot_drive_as_one(members, message):
 
     with pytest.raises(ValueError, match=message):
         EnsemblePolicy(members())
+
+
+@pytest.mark.parametrize("name", ["feedforward", "recurrent_attention"])
+def test_ensemble_trunks_are_whole_networks_each_drawn_and_trained_on_their_own(name, tmp_path):
+    import lightning as L
+
+    torch.manual_seed(0)
+    policy = ARCHITECTURES[name](ensemble=3, ensemble_trunks=True)
+    trunks = [policy.trunk, *policy.ensemble_trunks]
+    assert len(trunks) == 3 and len(policy.ensemble_heads) == 2
+    first = [dict(t.named_parameters()) for t in trunks]
+    conv = next(k for k, v in first[0].items() if v.dim() == 4)  # the first convolution's weight
+    assert not torch.equal(first[0][conv], first[1][conv]) and not torch.equal(first[1][conv], first[2][conv])
+    before = {k: v.detach().clone() for k, v in policy.named_parameters()}
+    optimiser = policy.configure_optimizers()
+    policy.train()
+    policy.model_step(_batch(policy, 16), "train").backward()
+    optimiser.step()
+    assert [k for k, v in policy.named_parameters() if torch.equal(v, before[k])] == []
+    # The policy acts on the mean of its members' log-probabilities, each member its own trunk and head.
+    policy.eval()
+    frames = _frames(4)
+    with torch.no_grad():
+        x = policy.preprocess(frames)
+        members = [torch.split(h(torch.flatten(t(x), 1)), list(policy.action_set.head_sizes), dim=1)
+                   for t, h in zip(trunks, [policy.head, *policy.ensemble_heads])]  # fmt: skip
+        mean = [torch.stack([m[i].log_softmax(1) for m in members]).mean(0) for i in range(len(members[0]))]
+        for a, b in zip(policy(frames), mean, strict=True):
+            torch.testing.assert_close(a, b)
+    trainer = L.Trainer(logger=False, enable_checkpointing=False, enable_progress_bar=False, max_epochs=0)
+    trainer.strategy.connect(policy)
+    trainer.save_checkpoint(tmp_path / "policy.ckpt")
+    with torch.no_grad():
+        for a, b in zip(policy(frames), load_policy(tmp_path / "policy.ckpt")(frames), strict=True):
+            torch.testing.assert_close(a, b, rtol=0, atol=0)
+
+
+def test_ensemble_trunks_need_an_ensemble():
+    with pytest.raises(ValueError, match="ensemble_trunks needs an ensemble of at least 2 members .*got 1"):
+        ARCHITECTURES["feedforward"](ensemble_trunks=True)

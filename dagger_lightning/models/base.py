@@ -18,6 +18,7 @@ Train one from the command line::
 
 from __future__ import annotations
 
+import copy
 import importlib
 import inspect
 from contextlib import contextmanager
@@ -165,6 +166,11 @@ class PolicyModule(L.LightningModule):
             log-probabilities and ``act_with_doubt`` reports how much they disagree
             (``--dagger.method ensemble-dagger`` gates on it). 1 = one head. An
             ensemble trains through ``member_logits``, which ``compile`` does not wrap.
+        ensemble_trunks: with ``ensemble`` K >= 2, each head gets its own copy of
+            the trunk, initialised on its own: K whole networks trained on the same
+            batches, a deep ensemble inside one run (K times the training and
+            inference cost). Off: the heads share one trunk. ``attention_maps``
+            shows the first member's gates.
         trunk: the network under the heads, for ``PolicyModule`` itself (the named
             policies build their own): any ``nn.Module`` from ``[B, 3, S, S]`` to
             features. A checkpoint rebuilds it from its class and ``init_args``
@@ -193,11 +199,16 @@ class PolicyModule(L.LightningModule):
         channels_last: bool = False,
         compile: bool = False,
         ensemble: int = 1,
+        ensemble_trunks: bool = False,
         trunk: nn.Module | None = None,
     ) -> None:
         super().__init__()
         if ensemble < 1:
             raise ValueError(f"ensemble must be at least 1 (heads), got {ensemble}.")
+        if ensemble_trunks and ensemble < 2:
+            raise ValueError(
+                f"ensemble_trunks needs an ensemble of at least 2 members (--model.ensemble), got {ensemble}."
+            )
         if not 0.0 <= dropout < 1.0:
             raise ValueError(f"dropout must be in [0, 1), got {dropout}.")
         if init not in INITS:
@@ -258,6 +269,8 @@ class PolicyModule(L.LightningModule):
         self.head = self._make_head(features)
         if self.ensemble_size > 1:  # only then: one-head checkpoints keep their keys
             self.ensemble_heads = nn.ModuleList(self._make_head(features) for _ in range(self.ensemble_size - 1))
+        if self.hparams.get("ensemble_trunks", False):  # copies of the fresh trunk; init_weights draws each anew
+            self.ensemble_trunks = nn.ModuleList(copy.deepcopy(self.trunk) for _ in range(self.ensemble_size - 1))
         # ModuleDict keys may not shadow Module attributes such as ``train``.
         self.metrics = nn.ModuleDict(
             {
@@ -356,10 +369,14 @@ class PolicyModule(L.LightningModule):
 
     def member_logits(self, frames: torch.Tensor) -> list[list[torch.Tensor]]:
         """Frames -> per ensemble head, one logit tensor per action head (one entry without an ensemble)."""
-        features = self.features(self.preprocess(frames))
+        x = self.preprocess(frames)
         heads = [self.head, *getattr(self, "ensemble_heads", [])]
         sizes = list(self.action_set.head_sizes)
-        return [list(torch.split(head(features), sizes, dim=1)) for head in heads]
+        if hasattr(self, "ensemble_trunks"):  # each head on its own trunk
+            features = [torch.flatten(trunk(x), 1) for trunk in (self.trunk, *self.ensemble_trunks)]
+        else:
+            features = [self.features(x)] * len(heads)
+        return [list(torch.split(head(f), sizes, dim=1)) for f, head in zip(features, heads, strict=True)]
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:

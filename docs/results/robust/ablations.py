@@ -3,6 +3,7 @@
     python docs/results/robust/ablations.py collect-decoupled/0 mixture-only/0 jitter-only/0
     python docs/results/robust/ablations.py quickstart-attention/0,1,2   # one row over three seeds
     python docs/results/robust/ablations.py netrand-only-seeded/0+quickstart-feedforward/1,2
+    python docs/results/robust/ablations.py A/0,1,2 B/0,1,2 --difference   # and the row A - B
 
 Each cell is best.ckpt on the test seeds (40 episodes on normal, 20 on the others, from seed
 1000): mean ± std (min, laps finished). Beside them, the fit's wall time (``wall_time.txt``),
@@ -11,10 +12,15 @@ the labels best.ckpt trained on and the labels the run collected (``history.json
 A row of several training seeds (``NAME/0,1,2``, or runs joined by ``+`` where one recipe's
 seeds sit under two names) holds the mean of the per-seed means ± their std, the lowest
 episode and the laps of all seeds; its fit time and labels are the seeds' means. A palette
-that one of the seeds lacks is left empty.
+that one of the seeds lacks is left empty. ``--difference`` (two rows) adds the first's mean
+return minus the second's, with a 95% interval from the two-level bootstrap (training seeds,
+then their episodes; ``evaluation.intervals.difference``) and, under the table, an exact
+permutation test of the per-seed means: the share of the ways to split all the seeds into two
+groups of those sizes whose mean difference is at least the observed one (one-sided).
 """
 
 import argparse
+import itertools
 import json
 import re
 from pathlib import Path
@@ -23,6 +29,7 @@ import numpy as np
 
 from dagger_lightning import report
 from dagger_lightning.envs import PALETTE_NAMES
+from dagger_lightning.evaluation import intervals
 
 HERE = Path(__file__).parent
 PALETTES = ("normal", *(p for p in PALETTE_NAMES if p != "normal"))
@@ -81,6 +88,32 @@ def pooled_cell(paths: list[Path]) -> str:
             f"{laps}/{len(episodes)})")  # fmt: skip
 
 
+def difference_row(first: str, second: str) -> list[str]:
+    """Per palette, the first row's mean return minus the second's, over their seeds' episodes."""
+    cells = []
+    for p in PALETTES:
+        paths = [[f / f"eval_best_{p}.json" for f in folders(run)] for run in (first, second)]
+        if not all(path.is_file() for group in paths for path in group):
+            cells.append("—")
+            continue
+        x, y = ([[e["return"] for e in json.loads(path.read_text())["episodes"]] for path in group] for group in paths)
+        cells.append(str(intervals.difference(x, y)))
+    return [f"{first} - {second}", *cells, "", ""]
+
+
+def permutation_p(first: str, second: str, palette: str) -> float | None:
+    """One-sided exact permutation p of the first row's per-seed mean return exceeding the second's."""
+    groups = [[f / f"eval_best_{palette}.json" for f in folders(run)] for run in (first, second)]
+    if not all(path.is_file() for group in groups for path in group):
+        return None
+    means = np.array([json.loads(path.read_text())["mean_return"] for group in groups for path in group])
+    k = len(groups[0])
+    observed = means[:k].mean() - means[k:].mean()
+    splits = [list(c) for c in itertools.combinations(range(len(means)), k)]
+    diffs = [means[c].mean() - np.delete(means, c).mean() for c in splits]
+    return float(np.mean([d >= observed - 1e-9 for d in diffs]))
+
+
 def row(run: str) -> list[str]:
     seeds = folders(run)
     counted = np.array([labels(f) for f in seeds]).mean(axis=0).round().astype(int)
@@ -105,6 +138,16 @@ if __name__ == "__main__":
         nargs="+",
         help="NAME/SEED (docs/results/robust/NAME/seedSEED), NAME/0,1,2 or A/0+B/1,2 for one row over seeds",
     )
+    parser.add_argument("--difference", action="store_true", help="with two rows: add the first minus the second")
     args = parser.parse_args()
+    if args.difference and len(args.runs) != 2:
+        parser.error(f"--difference compares two rows; got {len(args.runs)}: {' '.join(args.runs)}.")
+    rows = [row(r) for r in args.runs] + ([difference_row(*args.runs)] if args.difference else [])
     header = ["run", *PALETTES, "fit", "labels (best.ckpt / collected)"]
-    print("\n".join(report._table(header, [row(r) for r in args.runs])))
+    print("\n".join(report._table(header, rows)))
+    if args.difference:
+        tests = {p: permutation_p(*args.runs, p) for p in PALETTES}
+        print(
+            "\nexact permutation p, per-seed means (one-sided, first above second): "
+            + ", ".join(f"{p} {v:.2f}" for p, v in tests.items() if v is not None)
+        )

@@ -52,4 +52,7 @@ if __name__ == "__main__":
         what = args.variant or f"{args.decode} steering"
         print(f"### {checkpoint}.ckpt, training seeds {', '.join(map(str, args.seeds))} ({what})\n")
         runs = [seed_run(seed, checkpoint, args.decode, args.variant) for seed in args.seeds]
+        if not all(run.evaluation["palettes"] for run in runs):  # run_recipe.sh LAST=0 tests best.ckpt only
+            print(f"(no {checkpoint}.ckpt test files for every seed)\n")
+            continue
         print("\n".join(report.table_3(runs)[2:]))

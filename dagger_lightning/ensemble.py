@@ -25,24 +25,13 @@ from dagger_lightning.runfolder import (
     CHECKPOINT_DIRNAME,
     EVALUATION_FILE,
     HISTORY_FILE,
-    LAST_CHECKPOINT,
     RunLock,
     RunLockedError,
 )
 from dagger_lightning.seeds import TEST_BASE, check_test_seed
-from dagger_lightning.sweep import fit_finished, run_logged
+from dagger_lightning.sweep import fit_command, fit_finished, run_logged
 
 DEFAULT_SEEDS = (0, 1, 2)
-
-
-def _fit_command(configs: list[str], flags: list[str], seed: int, folder: Path) -> list[str]:
-    command = [sys.executable, "-m", "dagger_lightning", "fit"]
-    for config in configs:
-        command += ["--config", config]
-    command += [*flags, "--dagger.seed", str(seed), "--trainer.default_root_dir", str(folder)]
-    if (folder / CHECKPOINT_DIRNAME / LAST_CHECKPOINT).is_file():
-        command += ["--ckpt_path", "last"]
-    return command
 
 
 def ensemble(
@@ -67,7 +56,7 @@ def ensemble(
             log = folder / "ensemble.log"
             start = time.perf_counter()
             print(f"[{i}/{len(seeds)}] seed {k}: fit ... (log: {log})", flush=True)
-            if not run_logged(_fit_command(configs, fit_flags or [], k, folder), log):
+            if not run_logged(fit_command(configs, [*(fit_flags or []), "--dagger.seed", str(k)], folder), log):
                 lines = [line for line in log.read_text().splitlines() if line.strip()]
                 print(f"error: the fit of seed {k} failed ({lines[-1] if lines else 'no output'}); its log is "
                       f"{log}. Run the command again to resume it once that is fixed.", file=sys.stderr)  # fmt: skip

@@ -117,21 +117,20 @@ def fit_finished(folder: Path) -> bool:
     return path.is_file() and json.loads(path.read_text()).get("finished", False)
 
 
-def _fit_command(run: Run, folder: Path, extra: list[str]) -> list[str]:
+def fit_command(configs: list, flags: list[str], folder: Path) -> list[str]:
+    """``fit`` of the configs with the flags into ``folder``, resumed from its last.ckpt if it has one."""
     command = [sys.executable, "-m", "dagger_lightning", "fit"]
-    for config in run.configs:
+    for config in configs:
         command += ["--config", str(config)]
-    command += [
-        *extra,
-        *run.flags,
-        "--trainer.default_root_dir",
-        str(folder),
-        "--trainer.logger.init_args.name",
-        run.name.replace("/", "-"),
-    ]
+    command += [*flags, "--trainer.default_root_dir", str(folder)]
     if (folder / CHECKPOINT_DIRNAME / LAST_CHECKPOINT).is_file():
         command += ["--ckpt_path", "last"]
     return command
+
+
+def _fit_command(run: Run, folder: Path, extra: list[str]) -> list[str]:
+    return fit_command(run.configs, [*extra, *run.flags, "--trainer.logger.init_args.name", run.name.replace("/", "-")],
+                       folder)  # fmt: skip
 
 
 def _evaluate_command(folder: Path, episodes: int, max_episode_steps: int) -> list[str]:

@@ -88,28 +88,33 @@ def pooled_cell(paths: list[Path]) -> str:
             f"{laps}/{len(episodes)})")  # fmt: skip
 
 
+def _tested(run: str, palette: str) -> list[dict] | None:
+    """Every seed's best.ckpt test file of the palette, read; None where one of them is missing."""
+    paths = [f / f"eval_best_{palette}.json" for f in folders(run)]
+    return [json.loads(path.read_text()) for path in paths] if all(path.is_file() for path in paths) else None
+
+
 def difference_row(first: str, second: str) -> list[str]:
     """Per palette, the first row's mean return minus the second's, over their seeds' episodes."""
     cells = []
     for p in PALETTES:
-        paths = [[f / f"eval_best_{p}.json" for f in folders(run)] for run in (first, second)]
-        if not all(path.is_file() for group in paths for path in group):
+        x, y = _tested(first, p), _tested(second, p)
+        if x is None or y is None:
             cells.append("—")
             continue
-        x, y = ([[e["return"] for e in json.loads(path.read_text())["episodes"]] for path in group] for group in paths)
+        x, y = ([[e["return"] for e in seed["episodes"]] for seed in tested] for tested in (x, y))
         cells.append(str(intervals.difference(x, y)))
     return [f"{first} - {second}", *cells, "", ""]
 
 
 def permutation_p(first: str, second: str, palette: str) -> float | None:
     """One-sided exact permutation p of the first row's per-seed mean return exceeding the second's."""
-    groups = [[f / f"eval_best_{palette}.json" for f in folders(run)] for run in (first, second)]
-    if not all(path.is_file() for group in groups for path in group):
+    x, y = _tested(first, palette), _tested(second, palette)
+    if x is None or y is None:
         return None
-    means = np.array([json.loads(path.read_text())["mean_return"] for group in groups for path in group])
-    k = len(groups[0])
-    observed = means[:k].mean() - means[k:].mean()
-    splits = [list(c) for c in itertools.combinations(range(len(means)), k)]
+    means = np.array([seed["mean_return"] for seed in x + y])
+    observed = means[: len(x)].mean() - means[len(x) :].mean()
+    splits = [list(c) for c in itertools.combinations(range(len(means)), len(x))]
     diffs = [means[c].mean() - np.delete(means, c).mean() for c in splits]
     return float(np.mean([d >= observed - 1e-9 for d in diffs]))
 

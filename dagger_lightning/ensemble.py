@@ -5,7 +5,8 @@ the seeds' best.ckpt driven as one policy on the test seeds (``models/ensemble.p
     python -m dagger_lightning ensemble --config configs/quickstart.yaml --palette all --model.lr 3e-4
 
 Each seed is a ``fit`` in ``OUTPUT/seed<K>`` with ``--dagger.seed K`` (its log in
-``OUTPUT/seed<K>/ensemble.log``). Running the command again continues it: finished fits are
+``OUTPUT/seed<K>/ensemble.log``; where the configs log to W&B, its run is named ``NAME-seed<K>``
+after the configs' run name). Running the command again continues it: finished fits are
 kept and interrupted ones resume from their ``last.ckpt``; the evaluation runs again. It lands
 in ``OUTPUT/evaluation.json``, in ``evaluate``'s format (``--palette all``: one object per
 palette under ``"palettes"``).
@@ -18,6 +19,8 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+
+import yaml
 
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES
 from dagger_lightning.runfolder import (
@@ -56,7 +59,8 @@ def ensemble(
             log = folder / "ensemble.log"
             start = time.perf_counter()
             print(f"[{i}/{len(seeds)}] seed {k}: fit ... (log: {log})", flush=True)
-            if not run_logged(fit_command(configs, [*(fit_flags or []), "--dagger.seed", str(k)], folder), log):
+            flags = [*(fit_flags or []), "--dagger.seed", str(k), *wandb_name_flags(configs, fit_flags or [], k)]
+            if not run_logged(fit_command(configs, flags, folder), log):
                 lines = [line for line in log.read_text().splitlines() if line.strip()]
                 print(f"error: the fit of seed {k} failed ({lines[-1] if lines else 'no output'}); its log is "
                       f"{log}. Run the command again to resume it once that is fixed.", file=sys.stderr)  # fmt: skip
@@ -73,6 +77,22 @@ def ensemble(
             return 1
     print(f"Evaluation: {output / EVALUATION_FILE}")
     return 0
+
+
+def wandb_name_flags(configs: list[str], fit_flags: list[str], seed: int) -> list[str]:
+    """``--trainer.logger.init_args.name NAME-seed<seed>`` where the configs' last word on
+    ``trainer.logger`` is a ``WandbLogger`` (NAME: its run name, else ``ensemble``), so that
+    each seed's W&B run has a name of its own; nothing where the flags set the logger themselves."""
+    if any(f.split("=")[0].startswith("--trainer.logger") for f in fit_flags):
+        return []
+    logger = None
+    for config in configs:
+        trainer = (yaml.safe_load(Path(config).read_text()) or {}).get("trainer") or {}
+        logger = trainer.get("logger", logger)
+    if not (isinstance(logger, dict) and str(logger.get("class_path", "")).endswith("WandbLogger")):
+        return []
+    name = (logger.get("init_args") or {}).get("name") or "ensemble"
+    return ["--trainer.logger.init_args.name", f"{name}-seed{seed}"]
 
 
 def main(argv: list[str] | None = None) -> int:

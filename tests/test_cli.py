@@ -144,3 +144,17 @@ def test_bad_ensemble_input_is_one_sentence_before_any_fit(tmp_path, capsys, fla
     assert main([*config, "--output", str(tmp_path / "ensemble"), *flags]) == 2
     assert message in capsys.readouterr().err
     assert not (tmp_path / "ensemble").exists()  # nothing fitted, no folder made
+
+
+def test_ensemble_names_each_seeds_wandb_run_after_the_configs_run_name(tmp_path):
+    from dagger_lightning.ensemble import wandb_name_flags
+
+    named = ["--trainer.logger.init_args.name", "quickstart-seed2"]
+    assert wandb_name_flags(["configs/quickstart.yaml"], [], 2) == named
+    later = tmp_path / "later.yaml"  # a later config's logger is the one the fit uses
+    later.write_text("trainer:\n  logger: false\n")
+    assert wandb_name_flags(["configs/quickstart.yaml", str(later)], [], 2) == []
+    assert wandb_name_flags(["configs/quickstart.yaml"], ["--trainer.logger", "false"], 2) == []
+    assert wandb_name_flags(["configs/quickstart.yaml"], ["--trainer.logger.init_args.name=mine"], 2) == []
+    later.write_text("model:\n  init_args:\n    lr: 0.01\n")  # no word on the logger: the first config's stands
+    assert wandb_name_flags(["configs/robust.yaml", str(later)], [], 0)[1] == "robust-seed0"

@@ -22,7 +22,8 @@
 # --difference`. Per run the targets are still missed: seed 0 finishes 37/40 laps on normal, seeds 1
 # and 2 stay under 880 on random, and seed 2 scores 871.7 on purple.
 # Five half-width networks (--model.ensemble 5, seeds 0-1, 2026-12-21) scored 848.1 and 848.3 on random (these
-# three: 910.0 and 846.8) and train at two thirds of three networks' samples/s (bench/models.py's measure). Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
+# three: 910.0 and 846.8) and train at two thirds of three networks' samples/s (bench/models.py's measure).
+# Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:

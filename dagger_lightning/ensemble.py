@@ -48,6 +48,7 @@ def ensemble(
     max_episode_steps: int = MAX_EPISODE_STEPS,
 ) -> int:
     """Fit (or continue) every seed's run in ``output``, then evaluate their ensemble; the exit status."""
+    fit_flags = fit_flags or []
     output.mkdir(parents=True, exist_ok=True)
     with RunLock(output, advice="or pass another --output"):
         for i, k in enumerate(seeds, 1):
@@ -59,7 +60,7 @@ def ensemble(
             log = folder / "ensemble.log"
             start = time.perf_counter()
             print(f"[{i}/{len(seeds)}] seed {k}: fit ... (log: {log})", flush=True)
-            flags = [*(fit_flags or []), "--dagger.seed", str(k), *wandb_name_flags(configs, fit_flags or [], k)]
+            flags = [*fit_flags, "--dagger.seed", str(k), *wandb_name_flags(configs, fit_flags, k)]
             if not run_logged(fit_command(configs, flags, folder), log):
                 lines = [line for line in log.read_text().splitlines() if line.strip()]
                 print(f"error: the fit of seed {k} failed ({lines[-1] if lines else 'no output'}); its log is "

@@ -31,7 +31,7 @@ from typing import Any
 
 import numpy as np
 
-from dagger_lightning.envs import PALETTE_NAMES
+from dagger_lightning.envs import TEST_PALETTES
 from dagger_lightning.evaluation.intervals import (
     difference,
     interval,
@@ -294,7 +294,7 @@ def table_3(runs: list[RunData]) -> list[str]:
     rows = []
     for label in labels:
         row = [label, f"{len(groups[label])} ({_seed_list(groups[label])})"]
-        for palette in PALETTE_NAMES:
+        for palette in TEST_PALETTES:
             per_run = _returns_per_run(groups[label], palette)
             if not per_run:
                 row.append("—")
@@ -305,7 +305,7 @@ def table_3(runs: list[RunData]) -> list[str]:
             runs = "" if len(per_run) == len(groups[label]) else f", {len(per_run)} of {len(groups[label])} runs"
             row.append(f"{interval(per_run, mean)} · IQM {interval(per_run, iqm)} ({episodes} ep{runs}, {laps} laps)")
         rows.append(row)
-    lines += _table(["policy (best checkpoint)", "runs (training seeds)"] + list(PALETTE_NAMES), rows)
+    lines += _table(["policy (best checkpoint)", "runs (training seeds)"] + list(TEST_PALETTES), rows)
     seeds = sorted({e["seed"] for r in groups[labels[0]] for x in r.evaluation["palettes"].values()
                     for e in x["episodes"]})  # fmt: skip
     lines += [
@@ -341,7 +341,7 @@ def _significance(labels: list[str], groups: dict[str, list[RunData]]) -> list[s
         if ref is None or ref == label:
             continue
         row = [f"{label} vs {ref}"]
-        for palette in PALETTE_NAMES:
+        for palette in TEST_PALETTES:
             x, y = _returns_per_run(groups[label], palette), _returns_per_run(groups[ref], palette)
             if not x or not y:
                 row.append("—")
@@ -355,7 +355,7 @@ def _significance(labels: list[str], groups: dict[str, list[RunData]]) -> list[s
         rows.append(row)
     if not rows:
         return []
-    lines += _table(["comparison"] + list(PALETTE_NAMES), rows)
+    lines += _table(["comparison"] + list(TEST_PALETTES), rows)
     lines += ["", "Each cell: the difference of mean returns [95% CI] and the probability that an episode of the "
               "first beats one of the second. A difference is significant where its interval excludes 0."]  # fmt: skip
     if words:
@@ -523,11 +523,11 @@ def _plots(runs: list[RunData], output: Path) -> list[str]:
         fig, ax = plt.subplots(figsize=(8, 4))
         width = 0.8 / len(evaluated)
         for i, r in enumerate(evaluated):
-            stats = [r.evaluation["palettes"].get(p) for p in PALETTE_NAMES]
+            stats = [r.evaluation["palettes"].get(p) for p in TEST_PALETTES]
             means = [s["mean_return"] if s else np.nan for s in stats]
             stds = [s["std_return"] if s else 0.0 for s in stats]
-            ax.bar(np.arange(len(PALETTE_NAMES)) + i * width, means, width, yerr=stds, capsize=2, label=r.label)
-        ax.set_xticks(np.arange(len(PALETTE_NAMES)) + 0.4 - width / 2, PALETTE_NAMES)
+            ax.bar(np.arange(len(TEST_PALETTES)) + i * width, means, width, yerr=stds, capsize=2, label=r.label)
+        ax.set_xticks(np.arange(len(TEST_PALETTES)) + 0.4 - width / 2, TEST_PALETTES)
         ax.set(ylabel="test return (mean ± std)", title="Return per palette (best checkpoints)")
         ax.grid(alpha=0.3, axis="y")
         ax.legend(fontsize=7)
@@ -584,8 +584,8 @@ def _profiles(runs: list[RunData], output: Path, plt) -> Path:
     """Performance profiles: the share of test episodes above each return, one panel per palette."""
     labels, groups = _evaluated_groups(runs)
     thresholds = np.linspace(-100, 1000, 221)
-    fig, axes = plt.subplots(1, len(PALETTE_NAMES), figsize=(3 * len(PALETTE_NAMES), 3), sharey=True)
-    for ax, palette in zip(axes, PALETTE_NAMES):
+    fig, axes = plt.subplots(1, len(TEST_PALETTES), figsize=(3 * len(TEST_PALETTES), 3), sharey=True)
+    for ax, palette in zip(axes, TEST_PALETTES):
         for label in labels:
             per_run = _returns_per_run(groups[label], palette)
             if per_run:

@@ -2,7 +2,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from dagger_lightning.envs import PALETTE_NAMES, PALETTES, check_palette, make_env
+from dagger_lightning.envs import PALETTE_NAMES, PALETTES, TEST_PALETTES, check_palette, make_env
+from dagger_lightning.envs.palettes import draw_random_colours, is_low_contrast
 
 HUD_ROWS = slice(84, 96)  # docs/design.md: the HUD bar occupies rows 84-95
 
@@ -29,7 +30,7 @@ def test_normal_palette_matches_gymnasium_carracing():
     np.testing.assert_array_equal(ours[0], theirs[0])
 
 
-@pytest.mark.parametrize("palette", ["green", "purple", "blue", "random", "color", "color3"])
+@pytest.mark.parametrize("palette", ["green", "purple", "blue", "random", "color", "color3", "lowcontrast"])
 def test_palette_changes_road_pixels_only(palette):
     frames_n, rewards_n, track_n = _drive(make_env("normal"), seed=11, steps=80)
     frames_p, rewards_p, track_p = _drive(make_env(palette), seed=11, steps=80)
@@ -63,12 +64,40 @@ def test_random_palette_is_reproducible_and_varies_by_seed():
 
 
 def test_bad_palette_names_the_valid_ones():
-    with pytest.raises(ValueError, match="valid palettes are: normal, green, purple, blue, random, color, color3"):
+    valid = "valid palettes are: normal, green, purple, blue, random, color, color3, lowcontrast"
+    with pytest.raises(ValueError, match=valid):
         make_env("pink")
     with pytest.raises(ValueError, match="'pink'; valid palettes"):
         make_env(["normal", "pink"])
     assert check_palette("blue") == "blue"
-    assert PALETTE_NAMES == ("normal", "green", "purple", "blue", "random", "color", "color3")
+    assert PALETTE_NAMES == ("normal", "green", "purple", "blue", "random", "color", "color3", "lowcontrast")
+    assert TEST_PALETTES == PALETTE_NAMES[:-1]  # --palette all and the report's tables leave the training palette out
+
+
+def test_low_contrast_is_random_restricted_to_a_road_near_its_background():
+    rng = np.random.default_rng(0)
+    draws = [draw_random_colours(rng) for _ in range(20000)]
+    share = np.mean([is_low_contrast(road, background) for road, background, _ in draws])
+    assert 0.17 < share < 0.22  # the comment's "about 1 draw in 5"
+    env = make_env("lowcontrast")
+    gaps, luminance_gaps = [], []
+    for seed in range(60):
+        _, info = env.reset(seed=seed)
+        car = env.unwrapped
+        assert is_low_contrast(car.road_color, car.bg_color) and info["palette"] == "lowcontrast"
+        assert np.all((0 <= car.road_color) & (car.road_color < 210))  # gymnasium's own range
+        grass_offset = car.grass_color - car.bg_color
+        np.testing.assert_allclose(sorted(grass_offset), [0, 0, 20])  # and its grass
+        gaps.append(info["colour_gap"])
+        luminance_gaps.append(abs(np.dot([0.299, 0.587, 0.114], car.road_color - car.bg_color)))
+    # Both conditions occur: near in every channel, and far in a channel yet near in luminance.
+    assert min(gaps) < 30 and max(gaps) > 60
+    assert all(gap < 60 or lum < 8 for gap, lum in zip(gaps, luminance_gaps))
+    env.reset(seed=5)
+    first = env.unwrapped.road_color.copy()
+    env.reset(seed=6)
+    env.reset(seed=5)
+    np.testing.assert_array_equal(env.unwrapped.road_color, first)
 
 
 @pytest.mark.parametrize("palette,channels", [("color", 1), ("color3", 3)])

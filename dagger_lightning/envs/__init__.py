@@ -9,6 +9,7 @@ from dagger_lightning.envs.car_racing import (
 from dagger_lightning.envs.palettes import (
     PALETTE_NAMES,
     PALETTES,
+    TEST_PALETTES,
     Palette,
     check_palette,
 )
@@ -18,6 +19,7 @@ __all__ = [
     "MAX_EPISODE_STEPS",
     "PALETTES",
     "PALETTE_NAMES",
+    "TEST_PALETTES",
     "Palette",
     "PaletteCarRacing",
     "check_palette",

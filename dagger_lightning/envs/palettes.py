@@ -7,7 +7,10 @@ gymnasium's domain randomisation (the same distributions as
 so that the seed still decides the track: palettes compare over the same tracks.
 ``color`` and ``color3`` are the public colour-shift benchmark's perturbations
 (google/brain-tokyo-workshop, CarRacingExtension): gym 0.x's float colours plus
-one scalar, or one 3-vector, from U(-0.2, 0.2) per episode.
+one scalar, or one 3-vector, from U(-0.2, 0.2) per episode. ``lowcontrast`` is
+a training palette: ``random`` restricted to its hardest draws, a road near its
+background (``draw_low_contrast_colours``), so that a mixture can show the learner
+more of the tracks it loses; ``--palette all`` (``TEST_PALETTES``) leaves it out.
 
 A training run may name several palettes (``[normal, random]``): each
 episode's palette is then drawn from the list by its seed (``choose_palette``).
@@ -52,14 +55,25 @@ PALETTES: dict[str, Palette] = {
 }
 RANDOM = "random"
 COLOR, COLOR3 = "color", "color3"
-# Palettes whose colours are drawn per episode from the episode's seed.
-DRAWN_PALETTES = (RANDOM, COLOR, COLOR3)
-PALETTE_NAMES: tuple[str, ...] = (*PALETTES, *DRAWN_PALETTES)
+LOW_CONTRAST = "lowcontrast"
+# The palettes that evaluation's ``all``, sweeps and the report's tables test on.
+TEST_PALETTES: tuple[str, ...] = (*PALETTES, RANDOM, COLOR, COLOR3)
+# Every valid name: the test palettes and the training-only ``lowcontrast``.
+PALETTE_NAMES: tuple[str, ...] = (*TEST_PALETTES, LOW_CONTRAST)
 
 # gymnasium 1.4 CarRacing._reinit_colors: road and background uniform in
 # [0, 210) per channel, grass = background + 20 in one random channel.
 _RANDOM_COLOUR_HIGH = 210.0
 _RANDOM_GRASS_OFFSET = 20.0
+# ``lowcontrast`` keeps the random draws whose road is within this of the background
+# in every channel (the lowest 12% of draws by colour_gap), or within
+# _LOW_LUMINANCE_GAP in luminance (the lowest 11%): about 1 draw in 5 of ``random``.
+# The thresholds are those shares of gymnasium's distribution (measured 2026-12-21 over
+# 200,000 draws), not read off any evaluation's tracks.
+_LOW_CONTRAST_GAP = 60.0
+_LOW_LUMINANCE_GAP = 8.0
+# ITU-R BT.601 luma weights, RGB.
+_LUMA = np.array([0.299, 0.587, 0.114])
 
 
 # CarRacingExtension's shift: U(-0.2, 0.2) on colours in [0, 1], i.e. +-51 on 0..255.
@@ -102,6 +116,8 @@ def palette_colours(name: str, rng: np.random.Generator) -> tuple[np.ndarray, np
     """(road, background, grass) of palette ``name``; drawn palettes draw from ``rng``."""
     if name == RANDOM:
         return draw_random_colours(rng)
+    if name == LOW_CONTRAST:
+        return draw_low_contrast_colours(rng)
     if name in (COLOR, COLOR3):
         return draw_shifted_colours(rng, channels=1 if name == COLOR else 3)
     colours = PALETTES[name]
@@ -132,3 +148,23 @@ def draw_random_colours(
     grass = np.copy(background)
     grass[rng.integers(3)] += _RANDOM_GRASS_OFFSET
     return road, background, grass
+
+
+def is_low_contrast(road: np.ndarray, background: np.ndarray) -> bool:
+    """True where the road is near its background per channel or in luminance (``lowcontrast``'s test)."""
+    luminance_gap = abs(float(_LUMA @ (np.asarray(road, dtype=np.float64) - np.asarray(background, dtype=np.float64))))
+    return colour_gap(road, background) < _LOW_CONTRAST_GAP or luminance_gap < _LOW_LUMINANCE_GAP
+
+
+def draw_low_contrast_colours(
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """gymnasium's random colours conditioned on ``is_low_contrast``: drawn until one passes.
+
+    One draw in five passes, so the loop ends after five on average; the episode's own
+    generator decides every draw, which keeps the palette a function of the seed.
+    """
+    while True:
+        road, background, grass = draw_random_colours(rng)
+        if is_low_contrast(road, background):
+            return road, background, grass

@@ -22,8 +22,8 @@ import numpy as np
 
 from dagger_lightning.actions import MODES, STEERING_DECODES, ActionSet
 from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
-from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, check_palette
-from dagger_lightning.envs.palettes import AMBIGUOUS_GAP
+from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, TEST_PALETTES, check_palette
+from dagger_lightning.envs.palettes import AMBIGUOUS_GAP, LOW_CONTRAST
 from dagger_lightning.experts import ExpertConfig
 from dagger_lightning.seeds import TEST_BASE, check_test_seed
 from dagger_lightning.visuals import attention_figure, enlarge, frame_strip, write_video
@@ -307,7 +307,11 @@ def build_parser() -> argparse.ArgumentParser:
         "on the mean of their log-probabilities (PilotNets: of their actions): training seeds' best.ckpt, "
         "or a run's round*.ckpt from --dagger.keep_rounds",
     )
-    parser.add_argument("--palette", default="normal", help=f"one of {', '.join(PALETTE_NAMES)}, or all")
+    parser.add_argument(
+        "--palette",
+        default="normal",
+        help=f"one of {', '.join(PALETTE_NAMES)}, or all (all but the training palette {LOW_CONTRAST})",
+    )
     parser.add_argument("--episodes", type=int, default=20, help="episodes per palette (default 20)")
     parser.add_argument(
         "--seed",
@@ -392,7 +396,7 @@ def main(argv: list[str] | None = None) -> int:
     env_cache: dict = {}  # every palette's episodes in the same env workers
     try:
         output = _check_output(args.output) if args.output else None
-        palettes = list(PALETTE_NAMES) if args.palette == "all" else [check_palette(args.palette)]
+        palettes = list(TEST_PALETTES) if args.palette == "all" else [check_palette(args.palette)]
         action_set = ActionSet(
             mode=args.action_mode,
             steering_buckets=args.steering_buckets,

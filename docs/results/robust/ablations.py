@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 
 from dagger_lightning import report
-from dagger_lightning.envs import PALETTE_NAMES
+from dagger_lightning.envs import TEST_PALETTES
 from dagger_lightning.evaluation import intervals
 
 HERE = Path(__file__).parent
-PALETTES = ("normal", *(p for p in PALETTE_NAMES if p != "normal"))
+PALETTES = ("normal", *(p for p in TEST_PALETTES if p != "normal"))
 
 
 def cell(path: Path) -> str:

@@ -16,7 +16,7 @@ import json
 from pathlib import Path
 
 from dagger_lightning import report
-from dagger_lightning.envs import PALETTE_NAMES
+from dagger_lightning.envs import TEST_PALETTES
 
 HERE = Path(__file__).parent
 
@@ -34,7 +34,7 @@ def seed_folder(seed: int, decode: str, variant: str | None = None) -> tuple[Pat
 def seed_run(seed: int, checkpoint: str, decode: str = "argmax", variant: str | None = None) -> report.RunData:
     folder, prefix = seed_folder(seed, decode, variant)
     palettes = {}
-    for palette in PALETTE_NAMES:
+    for palette in TEST_PALETTES:
         path = folder / f"{prefix}_{checkpoint}_{palette}.json"
         if path.is_file():
             palettes[palette] = json.loads(path.read_text())

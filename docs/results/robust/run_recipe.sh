@@ -11,7 +11,8 @@
 # (development seeds 900000-900019), eval_best_PALETTE.json (test seeds from 1000: 40 on
 # normal, 20 on the others), eval_last_normal.json and wall_time.txt (the fit's seconds, and the test
 # evaluation's: the recipe's budget is the two together). DEV=0 skips the development seeds, LAST=0
-# last.ckpt's evaluations; PALETTES names the test palettes after normal (default: all six others).
+# last.ckpt's evaluations; PALETTES names the test palettes after normal (default: all six others),
+# DEV_PALETTES the development palettes (default: normal random).
 # Run from the repository root (or a worktree of it); RUNS, OUT and PY may point elsewhere.
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
@@ -37,7 +38,7 @@ checkpoints=(best)
 [ "${LAST:-1}" = 0 ] || checkpoints+=(last)
 if [ "${DEV:-1}" != 0 ]; then
   for c in "${checkpoints[@]}"; do  # development seeds: what decides
-    for p in normal random; do evaluate "$run/checkpoints/$c.ckpt" $p 20 900000 "$out/dev_${c}_$p.json"; done
+    for p in ${DEV_PALETTES:-normal random}; do evaluate "$run/checkpoints/$c.ckpt" $p 20 900000 "$out/dev_${c}_$p.json"; done
   done
 fi
 palettes=${PALETTES-random green purple blue color color3}

@@ -23,6 +23,8 @@
 # and 2 stay under 880 on random, and seed 2 scores 871.7 on purple.
 # Five half-width networks (--model.ensemble 5, seeds 0-1, 2026-12-21) scored 848.1 and 848.3 on random (these
 # three: 910.0 and 846.8) and train at two thirds of three networks' samples/s (bench/models.py's measure).
+# A quarter of the episodes on lowcontrast (palette: [normal, random, normal, lowcontrast], seeds 0-2, 2026-12-21)
+# scored 844.1 on random and 738.1 on the low-contrast test tracks (this recipe, seeds 0-3: 851.3 and 730.0).
 # Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy

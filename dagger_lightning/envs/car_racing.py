@@ -35,6 +35,11 @@ _MIXTURE_SEED_SALT = 0x313C7E
 RENDERERS = ("fast", "gymnasium")
 
 
+def palette_generator(seed: int) -> np.random.Generator:
+    """The generator that ``reset(seed=seed)`` draws the episode's colours from (``palette_colours``)."""
+    return np.random.default_rng([seed, _PALETTE_SEED_SALT])
+
+
 class PaletteCarRacing(FastRenderMixin, CarRacing):
     """gymnasium's CarRacing with a palette, and optionally without observations.
 
@@ -89,7 +94,7 @@ class PaletteCarRacing(FastRenderMixin, CarRacing):
         self, *, seed: int | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         if seed is not None:
-            self._palette_rng = np.random.default_rng([seed, _PALETTE_SEED_SALT])
+            self._palette_rng = palette_generator(seed)
             self._mixture_rng = np.random.default_rng([seed, _MIXTURE_SEED_SALT])
         chosen = (options or {}).get("palette")
         self.palette = check_palette(chosen) if chosen is not None else choose_palette(self.palettes, self._mixture_rng)

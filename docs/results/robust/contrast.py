@@ -18,13 +18,13 @@ import json
 import numpy as np
 from ablations import folders
 
-from dagger_lightning.envs.car_racing import _PALETTE_SEED_SALT
-from dagger_lightning.envs.palettes import colour_gap, draw_random_colours, is_low_contrast
+from dagger_lightning.envs.car_racing import palette_generator
+from dagger_lightning.envs.palettes import RANDOM, colour_gap, is_low_contrast, palette_colours
 
 
 def low_contrast(seed: int, stored_gap: float) -> bool:
     """Whether the random-colour episode of env seed ``seed`` had a low-contrast road."""
-    road, background, _ = draw_random_colours(np.random.default_rng([seed, _PALETTE_SEED_SALT]))
+    road, background, _ = palette_colours(RANDOM, palette_generator(seed))
     if abs(colour_gap(road, background) - stored_gap) > 0.06:  # the file rounds it to 0.1
         raise SystemExit(f"seed {seed}: redrawn colour gap {colour_gap(road, background):.1f} != stored {stored_gap}.")
     return is_low_contrast(road, background)

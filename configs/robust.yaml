@@ -25,6 +25,9 @@
 # three: 910.0 and 846.8) and train at two thirds of three networks' samples/s (bench/models.py's measure).
 # A quarter of the episodes on lowcontrast (palette: [normal, random, normal, lowcontrast], seeds 0-2, 2026-12-21)
 # scored 844.1 on random and 738.1 on the low-contrast test tracks (this recipe, seeds 0-3: 851.3 and 730.0).
+# normalize: playfield (statistics without the HUD and the car; seeds 0 and 3, development seeds, 2026-12-21)
+# scored 839.7 and 828.6 on lowcontrast's development tracks (this recipe: 889.6 and 838.0); three more rounds
+# on top of these seven (docs/results/robust/extend_rounds.sh) scored 919.7 and 900.0 there, not yet tested.
 # Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from dagger_lightning.models import FeedForwardPolicy
+from dagger_lightning.models.base import _FRAME_MIN_STD
 from dagger_lightning.models.components.augment import AUGMENTATIONS, RandomConvolution, build_augmentation
 
 
@@ -140,3 +141,49 @@ def test_test_draws_act_on_the_mean_over_random_convolutions():
         mean = [torch.stack([policy(v)[i].log_softmax(dim=1) for v in views]).mean(dim=0) for i in range(2)]
     np.testing.assert_allclose(drawn, policy._actions(mean), atol=1e-5)
     assert drawn.shape == plain.shape and not np.allclose(drawn, plain)
+
+
+def _standardised_by(frames: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
+    """The playfield standardisation written out: statistics over the ``keep`` pixels only."""
+    kept = frames[:, :, keep]
+    mean, std = kept.mean(dim=2)[..., None, None], kept.std(dim=2)[..., None, None]
+    return (frames - mean) / std.clamp_min(_FRAME_MIN_STD)
+
+
+def test_playfield_standardisation_takes_its_statistics_without_the_hud_and_the_car():
+    from dagger_lightning.models.base import _standardised, playfield_mask
+
+    frames = torch.rand(4, 3, 48, 48, generator=torch.Generator().manual_seed(0))
+    keep = playfield_mask(48).bool()
+    torch.testing.assert_close(_standardised(frames, playfield=True), _standardised_by(frames, keep))
+    repainted = frames.clone()
+    repainted[:, :, ~keep] = torch.rand(4, 3, int((~keep).sum()))  # another HUD reading and car
+    torch.testing.assert_close(
+        _standardised(repainted, playfield=True)[:, :, keep], _standardised(frames, playfield=True)[:, :, keep]
+    )
+    assert not torch.allclose(_standardised(repainted)[:, :, keep], _standardised(frames)[:, :, keep])
+    frames.requires_grad_()
+    _standardised(frames, playfield=True).sum().backward()
+    assert torch.isfinite(frames.grad).all()
+
+
+@pytest.mark.parametrize("size", [48, 64, 96])
+def test_playfield_mask_covers_carracings_hud_and_car(size):
+    from dagger_lightning.envs import make_env
+    from dagger_lightning.models.base import _area_resize, playfield_mask
+
+    env = make_env("normal")
+    env.reset(seed=5)
+    for _ in range(60):  # past the opening zoom, standing still
+        frame, *_ = env.step(np.zeros(3, dtype=np.float32))
+    normal = torch.from_numpy(frame).permute(2, 0, 1)[None].float()
+    pixels = _area_resize(normal / 255, size)[0] * 255
+    red, green, blue = pixels
+    keep = playfield_mask(size).bool()
+    # gymnasium's HUD is a black strip under the road view; the car is red (204, 0, 0) on grey and green
+    hud = (pixels.amax(dim=0) < 1).float().mean(dim=1) > 0.5
+    assert torch.equal(hud, (~keep).all(dim=1))  # the mask drops the HUD's rows, and only those whole
+    view = keep[~hud]
+    car = ((red > green + 30) & (red > blue + 30))[~hud]
+    assert car.any() and not car[view].any()
+    assert (~view).float().mean() < 0.02  # a box about the car, no more

@@ -19,8 +19,10 @@ Train one from the command line::
 from __future__ import annotations
 
 import copy
+import functools
 import importlib
 import inspect
+import math
 from contextlib import contextmanager
 from dataclasses import asdict
 from pathlib import Path
@@ -46,9 +48,18 @@ STAGES = ("train", "val")
 # frame's channels standardised by their own mean and std, the std clamped at
 # _FRAME_MIN_STD: gymnasium's normal road and grass share R and B, and below the
 # clamp those channels would hold nothing but amplified tile noise (docs/design.md:
-# clamps 0.02 / 0.1 measured, 0.1 kept normal colours drivable).
-NORMALIZATIONS = ("fixed", "frame")
+# clamps 0.02 / 0.1 measured, 0.1 kept normal colours drivable). ``playfield``: the same,
+# with the statistics taken over the road view only, without the HUD's black strip (the
+# bottom eighth of the frame) and the car (both the same in every frame): on a road near its
+# background's colour those two held most of a channel's spread, so ``frame`` divided the
+# road's faint edge by the HUD's contrast.
+NORMALIZATIONS = ("fixed", "frame", "playfield")
 _FRAME_MIN_STD = 0.1
+# The HUD's rows and the car's box in CarRacing's 96x96 frame (the car stays put on screen),
+# as fractions of the frame; measured on gymnasium's frames (tests/test_augment.py checks them).
+_HUD_TOP = 84 / FRAME_SIZE
+_CAR_ROWS = (66 / FRAME_SIZE, 78 / FRAME_SIZE)
+_CAR_COLUMNS = (44 / FRAME_SIZE, 52 / FRAME_SIZE)
 # Devices whose torch has a fused AdamW kernel (``configure_optimizers``); others keep the default.
 _FUSED_ADAM_DEVICES = ("cpu", "cuda")
 # netrand's test-time draws (``evaluate --test_draws``): a fresh filter each call, on every frame.
@@ -146,8 +157,9 @@ class PolicyModule(L.LightningModule):
             the trunk learns to ignore what the augmentations change. 0 (the default)
             trains on one view; needs an augmentation and a one-head policy. Its
             training steps call the trunk directly, so ``compile`` does not wrap them.
-        normalize: input normalisation, ``fixed`` ((x - 0.5) / 0.25) or ``frame``
-            (each frame's channels standardised by their own mean and std).
+        normalize: input normalisation, ``fixed`` ((x - 0.5) / 0.25), ``frame``
+            (each frame's channels standardised by their own mean and std) or
+            ``playfield`` (the same, with the mean and std taken without the HUD and the car).
         steering_decode: how ``act`` turns the steering head into a command:
             ``expected`` (its probabilities times the buckets' steering, so a learner
             torn between 0 and 0.2 steers 0.1, as the expert's small corrections do),
@@ -340,8 +352,8 @@ class PolicyModule(L.LightningModule):
     def preprocess(self, frames: torch.Tensor) -> torch.Tensor:
         """uint8 ``[B, H, W, 3]`` (env-native) or float ``[B, 3, H, W]`` in [0, 1] -> model input."""
         frames = self.unit_frames(frames)
-        if self.hparams.normalize == "frame":
-            frames = _standardised(frames)
+        if self.hparams.normalize != "fixed":
+            frames = _standardised(frames, playfield=self.hparams.normalize == "playfield")
         else:
             frames = (frames - 0.5) / 0.25
         if self.hparams.channels_last:
@@ -591,16 +603,36 @@ class PolicyModule(L.LightningModule):
         }
 
 
-def _standardised(frames: torch.Tensor) -> torch.Tensor:
+def _standardised(frames: torch.Tensor, playfield: bool = False) -> torch.Tensor:
     """Each frame's channels less their mean, over their std (n - 1, clamped at ``_FRAME_MIN_STD``).
 
+    With ``playfield`` the mean and std are those of the pixels ``playfield_mask`` keeps
+    (above the HUD, outside the car); the whole frame is then standardised by them.
     Two passes over the centred frames, not ``Tensor.std``: its one-pass kernel took ~2.5 ms
     for 64 frames at 48x48 on one core, a tenth of a training step, against ~0.3 ms here;
     the two agree to ~2e-7.
     """
-    centred = frames - frames.mean(dim=(2, 3), keepdim=True)
-    variance = centred.square().sum(dim=(2, 3), keepdim=True).div_(frames.shape[2] * frames.shape[3] - 1)
+    if playfield:
+        mask = playfield_mask(frames.shape[-1])
+        count = int(mask.sum())
+        mask = mask.to(frames)
+        centred = frames - (frames * mask).sum(dim=(2, 3), keepdim=True).div_(count)
+        variance = (centred.square() * mask).sum(dim=(2, 3), keepdim=True).div_(count - 1)
+    else:
+        centred = frames - frames.mean(dim=(2, 3), keepdim=True)
+        variance = centred.square().sum(dim=(2, 3), keepdim=True).div_(frames.shape[2] * frames.shape[3] - 1)
     return centred / variance.sqrt().clamp_min(_FRAME_MIN_STD)  # out of place: autograd saved these
+
+
+@functools.cache
+def playfield_mask(size: int) -> torch.Tensor:
+    """``[size, size]``, 1 on the pixels of the road view and 0 on the HUD's rows and the car's
+    box (rounded outwards, so that a resized frame's car pixels stay outside)."""
+    mask = torch.ones(size, size)
+    mask[round(_HUD_TOP * size) :] = 0
+    car_rows = slice(math.floor(_CAR_ROWS[0] * size), math.ceil(_CAR_ROWS[1] * size))
+    mask[car_rows, math.floor(_CAR_COLUMNS[0] * size) : math.ceil(_CAR_COLUMNS[1] * size)] = 0
+    return mask
 
 
 def _area_resize(frames: torch.Tensor, size: int) -> torch.Tensor:

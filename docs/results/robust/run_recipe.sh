@@ -12,7 +12,7 @@
 # normal, 20 on the others), eval_last_normal.json and wall_time.txt (the fit's seconds, and the test
 # evaluation's: the recipe's budget is the two together). DEV=0 skips the development seeds, LAST=0
 # last.ckpt's evaluations; PALETTES names the test palettes after normal (default: all six others),
-# DEV_PALETTES the development palettes (default: normal random).
+# DEV_PALETTES the development palettes (default: normal random); TEST=0 skips the test evaluation.
 # Run from the repository root (or a worktree of it); RUNS, OUT and PY may point elsewhere.
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
@@ -43,7 +43,7 @@ if [ "${DEV:-1}" != 0 ]; then
 fi
 palettes=${PALETTES-random green purple blue color color3}
 last=${palettes##* }
-if [ ! -f "$out/eval_best_${last:-normal}.json" ]; then  # the test evaluation, timed (a resumed one: its rest)
+if [ "${TEST:-1}" != 0 ] && [ ! -f "$out/eval_best_${last:-normal}.json" ]; then  # the test evaluation, timed (a resumed one: its rest)
   start=$(date +%s)
   evaluate "$run/checkpoints/best.ckpt" normal 40 1000 "$out/eval_best_normal.json"
   for p in $palettes; do

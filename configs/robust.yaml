@@ -27,7 +27,8 @@
 # scored 844.1 on random and 738.1 on the low-contrast test tracks (this recipe, seeds 0-3: 851.3 and 730.0).
 # normalize: playfield (statistics without the HUD and the car; seeds 0 and 3, development seeds, 2026-12-21)
 # scored 839.7 and 828.6 on lowcontrast's development tracks (this recipe: 889.6 and 838.0); three more rounds
-# on top of these seven (docs/results/robust/extend_rounds.sh) scored 919.7 and 900.0 there, not yet tested.
+# on top of these seven (docs/results/robust/extend_rounds.sh) scored 919.7 and 900.0 there, and their last.ckpt
+# 916.7 and 844.2 on random's test seeds (this recipe's best.ckpt: 910.0 and 838.3); two seeds, not adopted yet.
 # Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy

@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 import torch
 
+from dagger_lightning.envs import make_env
 from dagger_lightning.models import FeedForwardPolicy
-from dagger_lightning.models.base import _FRAME_MIN_STD
+from dagger_lightning.models.base import _FRAME_MIN_STD, _area_resize, _standardised, playfield_mask
 from dagger_lightning.models.components.augment import AUGMENTATIONS, RandomConvolution, build_augmentation
 
 
@@ -86,8 +87,6 @@ def test_frame_normalisation_is_invariant_to_a_colour_shift_and_scale():
 
 
 def test_frame_standardisation_is_the_mean_and_std_form_with_the_std_clamped():
-    from dagger_lightning.models.base import _FRAME_MIN_STD, _standardised
-
     frames = torch.rand(4, 3, 48, 48, generator=torch.Generator().manual_seed(0))
     frames[1, 2] = 0.25 + 0.01 * frames[1, 2]  # a channel below the clamp: divided by it, not by its std
     mean, std = frames.mean(dim=(2, 3), keepdim=True), frames.std(dim=(2, 3), keepdim=True)
@@ -151,8 +150,6 @@ def _standardised_by(frames: torch.Tensor, keep: torch.Tensor) -> torch.Tensor:
 
 
 def test_playfield_standardisation_takes_its_statistics_without_the_hud_and_the_car():
-    from dagger_lightning.models.base import _standardised, playfield_mask
-
     frames = torch.rand(4, 3, 48, 48, generator=torch.Generator().manual_seed(0))
     keep = playfield_mask(48).bool()
     torch.testing.assert_close(_standardised(frames, playfield=True), _standardised_by(frames, keep))
@@ -169,9 +166,6 @@ def test_playfield_standardisation_takes_its_statistics_without_the_hud_and_the_
 
 @pytest.mark.parametrize("size", [48, 64, 96])
 def test_playfield_mask_covers_carracings_hud_and_car(size):
-    from dagger_lightning.envs import make_env
-    from dagger_lightning.models.base import _area_resize, playfield_mask
-
     env = make_env("normal")
     env.reset(seed=5)
     for _ in range(60):  # past the opening zoom, standing still

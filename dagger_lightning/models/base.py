@@ -613,11 +613,15 @@ def _standardised(frames: torch.Tensor, playfield: bool = False) -> torch.Tensor
     the two agree to ~2e-7.
     """
     if playfield:
+        # The masked sums as products with the flat mask, over contiguous frames (a uint8 batch
+        # converts to channels-last strides): 0.6 ms for 64 frames on one core, against 2.3 ms
+        # for a broadcast multiply and sum (the two agree to ~1e-5).
+        frames = frames.contiguous()
         mask = playfield_mask(frames.shape[-1])
         count = int(mask.sum())
-        mask = mask.to(frames)
-        centred = frames - (frames * mask).sum(dim=(2, 3), keepdim=True).div_(count)
-        variance = (centred.square() * mask).sum(dim=(2, 3), keepdim=True).div_(count - 1)
+        mask = mask.to(frames).flatten()
+        centred = frames - (frames.flatten(2) @ mask).div_(count)[..., None, None]
+        variance = (centred.square().flatten(2) @ mask).div_(count - 1)[..., None, None]
     else:
         centred = frames - frames.mean(dim=(2, 3), keepdim=True)
         variance = centred.square().sum(dim=(2, 3), keepdim=True).div_(frames.shape[2] * frames.shape[3] - 1)

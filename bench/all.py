@@ -1,7 +1,8 @@
 """`make bench`: every figure in one table from one run.
 
 Env steps/s gymnasium vs ours and the ratio, expert us per action, rollout
-steps/s per architecture at 1, 2 and 4 envs and with idle slots (bench/rollouts.py),
+steps/s per architecture at 1, 2 and 4 envs and with idle slots, the env workers' start
+(spawned or forked from a preloaded server; bench/rollouts.py),
 training samples/s per architecture (fp32, channels-last, bf16 autocast; `--compile` adds
 torch.compile), the quickstart's training loop and its input pipeline (bench/training.py),
 with `--quickstart` the README main job's wall time and test score, fit and evaluate as
@@ -46,6 +47,7 @@ def main() -> None:
         labels = " / ".join(label for label, *_ in rollouts.SETUPS)
         rows.append((f"rollout steps/s {name}, {labels}", f"{cells} (1 -> 2 envs {median:.2f}x, {low:.2f}-{high:.2f})"))
     rows.append(rollouts.idle_row(rollouts.idle_slots()))
+    rows += rollouts.start_rows(rollouts.worker_starts())
     models.quiet()
     variants = models.VARIANTS + (("compile",) if args.compile else ())
     for name, speeds in models.measure_variants(args.repeats, variants).items():

@@ -28,7 +28,7 @@ RACE = ["--dagger.rounds", "4", "--dagger.episodes_per_round", "2", "--dagger.ma
 TEST_EPISODES, TEST_SEED = 5, 1000
 
 
-def _tree_pss(root: int) -> tuple[int, int]:
+def tree_pss(root: int) -> tuple[int, int]:
     """PSS in bytes of ``root`` and of its descendants (the env workers), summed."""
     children: dict[int, list[int]] = {}
     for entry in os.listdir("/proc"):
@@ -62,7 +62,7 @@ def _run_measured(command: list[str]) -> tuple[float, tuple[int, int]]:
 
     def sample() -> None:
         while process.poll() is None:
-            peak[0] = max(peak[0], _tree_pss(process.pid), key=sum)
+            peak[0] = max(peak[0], tree_pss(process.pid), key=sum)
             time.sleep(0.1)
 
     sampler = threading.Thread(target=sample, daemon=True)

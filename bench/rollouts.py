@@ -13,22 +13,32 @@ Then the idle slots: 3 expert-driven episodes in a vector env of 2 slots in this
 as a round's tail leaves slots without an episode. Before, such a slot was stepped on (the
 expert driving a seedless track, every frame rendered); ``LiveSyncVectorEnv`` leaves it alone.
 
+Last, the workers' start: in a fresh process each (as ``fit`` and ``evaluate`` start theirs),
+two workers started and a 20-step episode driven in each by the quickstart's learner, spawned
+(before) or forked from the preloaded forkserver (now, the server's own start included), in
+alternated pairs: the seconds to the episodes' end and the workers' summed PSS then (the
+forkserver's included).
+
     python bench/rollouts.py [--steps 400] [--episodes 4] [--pairs 3]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import statistics
+import subprocess
+import sys
 import time
 
 os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
 
+import race  # noqa: E402  (bench/ is the script's folder)
 from gymnasium.vector import AutoresetMode, SyncVectorEnv  # noqa: E402
 
 from dagger_lightning.dagger.rollout import env_factory, make_vector_env, rollout  # noqa: E402
-from dagger_lightning.dagger.workers import LiveSyncVectorEnv  # noqa: E402
+from dagger_lightning.dagger.workers import EpisodeWorkers, LiveSyncVectorEnv  # noqa: E402
 from dagger_lightning.models import ARCHITECTURES  # noqa: E402
 
 # (label, num_envs, make_vector_env's settings): the columns, in the order they are measured.
@@ -97,6 +107,51 @@ def idle_row(timings: list[tuple[float, float]]) -> tuple[str, str]:
     )
 
 
+def start_once(start_method: str) -> dict[str, float]:
+    """Seconds from two workers' start to the end of a 20-step learner-driven episode in each,
+    and the summed PSS in MB of this process's descendants then (the workers, a forkserver)."""
+    from dagger_lightning.models import FeedForwardPolicy
+
+    policy = FeedForwardPolicy()
+    start = time.perf_counter()
+    envs = EpisodeWorkers([1, 1], env_factory("normal", 20), start_method=start_method)
+    try:
+        rollout(envs, [0, 1], policy=policy, beta=0.0)
+        seconds = time.perf_counter() - start
+        pss = race.tree_pss(os.getpid())[1] / 2**20
+    finally:
+        envs.close()
+    return {"seconds": seconds, "pss_mb": pss}
+
+
+def worker_starts(pairs: int = 3) -> list[tuple[dict, dict]]:
+    """(spawned, forked) ``start_once`` figures, each in a fresh process, ``pairs`` times in turn."""
+    figures = []
+    for _ in range(pairs):
+        pair = []
+        for method in ("spawn", "forkserver"):
+            out = subprocess.run([sys.executable, __file__, "--start_only", method], capture_output=True, text=True)
+            if out.returncode != 0:
+                raise RuntimeError(f"the worker start bench ({method}) failed: {out.stderr[-2000:]}")
+            pair.append(json.loads(out.stdout.strip().splitlines()[-1]))
+        figures.append((pair[0], pair[1]))
+    return figures
+
+
+def start_rows(figures: list[tuple[dict, dict]]) -> list[tuple[str, str]]:
+    """Table rows of ``worker_starts``: the medians before / now, and the median ratio with its range."""
+    rows = []
+    for key, label, unit, digits in (("seconds", "seconds", "s", 1), ("pss_mb", "PSS", "MB", 0)):
+        timings = [(before[key], now[key]) for before, now in figures]
+        median, low, high = _ratios(timings)
+        before, now = (statistics.median(t) for t in zip(*timings))
+        rows.append((
+            f"2 env workers started + a 20-step episode each, {label}: spawned (before) / forked from preload",
+            f"{before:.{digits}f} / {now:.{digits}f} {unit} (now / before {median:.2f}x, {low:.2f}-{high:.2f})",
+        ))  # fmt: skip
+    return rows
+
+
 def scaling(speeds: dict[str, list[float]]) -> tuple[float, float, float]:
     """The 1 -> 2 envs ratio: median and range over the rounds (each round's two figures side by side)."""
     return _ratios(zip(speeds["1 env"], speeds["2 envs"]))
@@ -113,7 +168,11 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=400, help="step cap per episode")
     parser.add_argument("--episodes", type=int, default=4, help="episodes per measurement")
     parser.add_argument("--pairs", type=int, default=3, help="rounds of the setups, in turn")
+    parser.add_argument("--start_only", choices=("spawn", "forkserver"), help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.start_only:  # one worker_starts measurement, in this fresh process
+        print(json.dumps(start_once(args.start_only)))
+        return
     labels = [label for label, *_ in SETUPS]
     print(f"steps/s, median of {args.pairs} rounds of the setups in turn; 1 -> 2 envs: median ratio (range)")
     print(f"{'architecture':<20} " + " ".join(f"{label:>19}" for label in labels) + f" {'1 -> 2 envs':>20}")
@@ -123,6 +182,8 @@ def main() -> None:
         print(f"{name:<20} {cells} {f'{median:.2f}x ({low:.2f}-{high:.2f})':>20}")
     label, value = idle_row(idle_slots(args.steps, args.pairs))
     print(f"{label}: {value}")
+    for label, value in start_rows(worker_starts(args.pairs)):
+        print(f"{label}: {value}")
 
 
 if __name__ == "__main__":

@@ -132,6 +132,31 @@ def test_an_env_that_fails_to_build_in_a_worker_is_its_error_not_a_death():
         envs.close()
 
 
+def _env_if_marked():
+    if os.environ.get("DAGGER_TEST_MARK") != "set after the forkserver started":
+        raise RuntimeError(f"the worker's environment lacks the mark: {os.environ.get('DAGGER_TEST_MARK')!r}")
+    return CountdownEnv()
+
+
+def test_workers_fork_from_the_preloaded_server_with_the_environment_of_their_start(monkeypatch):
+    # Forked workers would otherwise have the forkserver's environment, from when it started.
+    import multiprocessing.forkserver
+
+    from dagger_lightning.dagger.workers import EpisodeWorkers, worker_context
+
+    assert worker_context().get_start_method() == "forkserver"
+    first = EpisodeWorkers([1], CountdownEnv)  # the forkserver runs from here on
+    first.close()
+    assert "dagger_lightning.dagger.preload" in multiprocessing.forkserver._forkserver._preload_modules
+    monkeypatch.setenv("DAGGER_TEST_MARK", "set after the forkserver started")
+    envs = EpisodeWorkers([1, 1], _env_if_marked)
+    try:
+        results = rollout(envs, [1, 2, 3], policy=None, beta=1.0)
+    finally:
+        envs.close()
+    assert [r.length for r in results] == [10, 10, 10]
+
+
 def test_a_learner_on_an_accelerator_is_not_shipped_to_env_workers():
     from types import SimpleNamespace
 

@@ -12,6 +12,11 @@ the main process hands out seeds and commits the episodes as they come back.
 Nothing crosses a pipe per step, so the rollout scales with the workers until the
 cores run out. Each worker's torch gets ``cores // workers`` threads.
 
+Workers are forked from a forkserver that has imported ``preload`` (torch, Lightning, the
+learners, the env and the renderer's kernels), so a worker starts in milliseconds and shares
+those pages with the others instead of importing them again; where the platform has no
+forkserver they are spawned.
+
 An episode's draws come from its own seed (``rollout``), so it is the same
 wherever it runs, up to the float order of a forward pass over the frames beside
 it in its worker. A policy on an accelerator stays in the main process
@@ -21,6 +26,7 @@ it in its worker. A policy on an accelerator stays in the main process
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 import pickle
 import time
 import traceback
@@ -39,6 +45,20 @@ class EnvWorkerDied(RuntimeError):
 
 class EnvWorkerFailed(RuntimeError):
     """An env worker raised while it drove an episode (its traceback is the message's end)."""
+
+
+def worker_context(start_method: str | None = None) -> mp.context.BaseContext:
+    """How env workers start: by default forked from a server that has imported ``preload``
+    (its modules and the renderer's kernels shared, a worker ready in milliseconds) where the
+    platform has forkserver, else spawned (each worker imports everything itself);
+    ``start_method`` ``spawn`` asks for spawned ones."""
+    if start_method not in (None, "forkserver", "spawn"):
+        raise ValueError(f"Unknown start_method {start_method!r}; valid: forkserver, spawn.")
+    if start_method == "spawn" or "forkserver" not in mp.get_all_start_methods():
+        return mp.get_context("spawn")
+    context = mp.get_context("forkserver")
+    context.set_forkserver_preload(["dagger_lightning.dagger.preload"])
+    return context
 
 
 def worker_died(processes: list) -> EnvWorkerDied:
@@ -97,12 +117,12 @@ class LiveSyncVectorEnv(SyncVectorEnv):
 class EpisodeWorkers:
     """Worker processes, ``sizes[i]`` labelled envs in worker ``i``, that drive the episodes
     ``rollout`` hands them with the rule it ships (see the module's docstring); torch gets
-    ``threads`` threads in each."""
+    ``threads`` threads in each; ``start_method`` is ``worker_context``'s."""
 
-    def __init__(self, sizes: list[int], env_fn: Callable, threads: int = 1) -> None:
+    def __init__(self, sizes: list[int], env_fn: Callable, threads: int = 1, start_method: str | None = None) -> None:
         if not sizes or min(sizes) < 1:
             raise ValueError(f"EpisodeWorkers needs at least one worker and one env in each, got {sizes}.")
-        context = mp.get_context("spawn")
+        context = worker_context(start_method)
         self.sizes = list(sizes)
         self.num_envs = sum(sizes)
         self.processes, self.pipes = [], []
@@ -110,7 +130,7 @@ class EpisodeWorkers:
         for size in sizes:
             parent, child = context.Pipe()
             process = context.Process(
-                target=_serve, args=(child, CloudpickleWrapper(env_fn), size, threads), daemon=True
+                target=_serve, args=(child, CloudpickleWrapper(env_fn), size, threads, dict(os.environ)), daemon=True
             )
             process.start()
             child.close()
@@ -245,8 +265,12 @@ class _Feed:
         return item
 
 
-def _serve(pipe, env_fn: CloudpickleWrapper, count: int, threads: int) -> None:
-    """A worker's loop: keep the job it is sent; on ``go``, drive episodes until none is left."""
+def _serve(pipe, env_fn: CloudpickleWrapper, count: int, threads: int, environ: dict[str, str]) -> None:
+    """A worker's loop: keep the job it is sent; on ``go``, drive episodes until none is left.
+    ``environ`` is the main process's environment when it started the worker (a forked
+    worker has the forkserver's, from when that started)."""
+    os.environ.clear()
+    os.environ.update(environ)
     from dagger_lightning.dagger.rollout import drive
 
     def sent(index: int, result) -> None:  # an episode's end: its result, record and all, to the main process

@@ -29,6 +29,10 @@
 # scored 839.7 and 828.6 on lowcontrast's development tracks (this recipe: 889.6 and 838.0); three more rounds
 # on top of these seven (docs/results/robust/extend_rounds.sh) scored 919.7 and 900.0 there, and their last.ckpt
 # 916.7 and 844.2 on random's test seeds (this recipe's best.ckpt: 910.0 and 838.3); two seeds, not adopted yet.
+# Ten rounds from scratch (--dagger.rounds 10, training seeds 0 and 1, with seed 3's resumed run, 2026-12-21):
+# normal 916.1 and random 867.4 on the test seeds against these seeds' 916.9 and 865.0, green 903.0 (915.2), color3
+# 898.2 (913.3), fits of 40-51 min on a slow, shared hour; not adopted (docs/results/robust.md, fourth session
+# of 2026-12-21).
 # Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy

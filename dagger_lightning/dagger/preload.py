@@ -1,9 +1,9 @@
 """What the env workers' forkserver holds before it forks them (``workers.worker_context``).
 
 A spawned worker imports torch, Lightning and the env on its own and loads the fast
-renderer's compiled kernels again: seconds per worker, and ~350 MB that no other process
-shares. The forkserver imports this module once; each worker is then a fork of it, its
-modules and kernels pages it shares with the other workers until it writes to them. The
+renderer's compiled kernels again: seconds of CPU per worker, and ~350 MB that no other
+process shares. The forkserver imports this module once; each worker is then a fork of it,
+and shares the pages of those modules and kernels with the others until it writes to them. The
 frozen collector (``gc.freeze``) keeps the collector from touching, and so copying, those
 pages in every worker.
 

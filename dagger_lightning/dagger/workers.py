@@ -13,9 +13,9 @@ Nothing crosses a pipe per step, so the rollout scales with the workers until th
 cores run out. Each worker's torch gets ``cores // workers`` threads.
 
 Workers are forked from a forkserver that has imported ``preload`` (torch, Lightning, the
-learners, the env and the renderer's kernels), so a worker starts in milliseconds and shares
-those pages with the others instead of importing them again; where the platform has no
-forkserver they are spawned.
+learners, the env and the renderer's kernels), so the workers share those pages instead of
+each importing them again (the server imports once, before its first fork; each fork then
+takes milliseconds); where the platform has no forkserver they are spawned.
 
 An episode's draws come from its own seed (``rollout``), so it is the same
 wherever it runs, up to the float order of a forward pass over the frames beside
@@ -49,7 +49,7 @@ class EnvWorkerFailed(RuntimeError):
 
 def worker_context(start_method: str | None = None) -> mp.context.BaseContext:
     """How env workers start: by default forked from a server that has imported ``preload``
-    (its modules and the renderer's kernels shared, a worker ready in milliseconds) where the
+    (its modules and the renderer's kernels shared between the workers) where the
     platform has forkserver, else spawned (each worker imports everything itself);
     ``start_method`` ``spawn`` asks for spawned ones."""
     if start_method not in (None, "forkserver", "spawn"):

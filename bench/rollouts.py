@@ -99,12 +99,16 @@ def idle_slots(steps: int = 400, pairs: int = 3) -> list[tuple[float, float]]:
 
 
 def idle_row(timings: list[tuple[float, float]]) -> tuple[str, str]:
+    return ("rollout steps/s, 3 episodes in 2 slots, one core: idle slot stepped (before) / left idle",
+            _before_now(timings))  # fmt: skip
+
+
+def _before_now(timings: list[tuple[float, float]], digits: int = 0, unit: str = "") -> str:
+    """The cell of (before, now) pairs measured side by side: the median of each, then the median
+    of now / before with its range."""
     median, low, high = _ratios(timings)
     before, now = (statistics.median(t) for t in zip(*timings))
-    return (
-        "rollout steps/s, 3 episodes in 2 slots, one core: idle slot stepped (before) / left idle",
-        f"{before:.0f} / {now:.0f} ({median:.2f}x, {low:.2f}-{high:.2f})",
-    )
+    return f"{before:.{digits}f} / {now:.{digits}f}{unit} ({median:.2f}x, {low:.2f}-{high:.2f})"
 
 
 def start_once(start_method: str) -> dict[str, float]:
@@ -139,17 +143,12 @@ def worker_starts(pairs: int = 3) -> list[tuple[dict, dict]]:
 
 
 def start_rows(figures: list[tuple[dict, dict]]) -> list[tuple[str, str]]:
-    """Table rows of ``worker_starts``: the medians before / now, and the median ratio with its range."""
-    rows = []
-    for key, label, unit, digits in (("seconds", "seconds", "s", 1), ("pss_mb", "PSS", "MB", 0)):
-        timings = [(before[key], now[key]) for before, now in figures]
-        median, low, high = _ratios(timings)
-        before, now = (statistics.median(t) for t in zip(*timings))
-        rows.append((
-            f"2 env workers started + a 20-step episode each, {label}: spawned (before) / forked from preload",
-            f"{before:.{digits}f} / {now:.{digits}f} {unit} (now / before {median:.2f}x, {low:.2f}-{high:.2f})",
-        ))  # fmt: skip
-    return rows
+    """Table rows of ``worker_starts``: the seconds and the PSS, before / now (``_before_now``)."""
+    label = "2 env workers started + a 20-step episode each, {}: spawned (before) / forked from preload (now / before)"
+    return [
+        (label.format(name), _before_now([(before[key], now[key]) for before, now in figures], digits, unit))
+        for key, name, unit, digits in (("seconds", "seconds", " s", 1), ("pss_mb", "PSS", " MB", 0))
+    ]
 
 
 def scaling(speeds: dict[str, list[float]]) -> tuple[float, float, float]:

@@ -30,7 +30,6 @@ def draw_one_frame() -> None:
         env.reset(seed=0)
         env.step([0.0, 0.0, 0.0])
     finally:
-        env.unwrapped.clock = None
         env.close()
 
 

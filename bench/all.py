@@ -48,6 +48,7 @@ def main() -> None:
         rows.append((f"rollout steps/s {name}, {labels}", f"{cells} (1 -> 2 envs {median:.2f}x, {low:.2f}-{high:.2f})"))
     rows.append(rollouts.idle_row(rollouts.idle_slots()))
     rows += rollouts.start_rows(rollouts.worker_starts())
+    rows.append(rollouts.launch_row(rollouts.launch_starts()))
     models.quiet()
     variants = models.VARIANTS + (("compile",) if args.compile else ())
     for name, speeds in models.measure_variants(args.repeats, variants).items():

@@ -19,6 +19,11 @@ two workers started and a 20-step episode driven in each by the quickstart's lea
 alternated pairs: the seconds to the episodes' end and the workers' summed PSS then (the
 forkserver's included).
 
+And the command's start: ``evaluate`` of the expert on two 20-step episodes in two workers, the
+whole command timed from outside, through ``cli.main`` as the entry point was (before: the
+forkserver starts when the first worker is asked for, after torch and Lightning are imported)
+and through ``launch`` (now: the forkserver starts first, its imports beside the command's).
+
     python bench/rollouts.py [--steps 400] [--episodes 4] [--pairs 3]
 """
 
@@ -151,6 +156,35 @@ def start_rows(figures: list[tuple[dict, dict]]) -> list[tuple[str, str]]:
     ]
 
 
+LAUNCH_ARGS = ["evaluate", "--policy", "expert", "--episodes", "2", "--num_envs", "2", "--max_episode_steps", "20",
+               "--no_progress"]  # fmt: skip
+ENTRY_POINTS = {  # before: the entry point as it was; now: python -m dagger_lightning
+    "before": [sys.executable, "-c", "from dagger_lightning.cli import main; main()"],
+    "now": [sys.executable, "-m", "dagger_lightning"],
+}
+
+
+def launch_starts(pairs: int = 3) -> list[tuple[float, float]]:
+    """(before, now) seconds of the whole ``evaluate`` command of ``LAUNCH_ARGS``, ``pairs`` times in turn."""
+    figures = []
+    for _ in range(pairs):
+        pair = []
+        for entry in ENTRY_POINTS.values():
+            start = time.perf_counter()
+            out = subprocess.run([*entry, *LAUNCH_ARGS], capture_output=True, text=True)
+            if out.returncode != 0:
+                raise RuntimeError(f"the command start bench failed: {out.stderr[-2000:]}")
+            pair.append(time.perf_counter() - start)
+        figures.append((pair[0], pair[1]))
+    return figures
+
+
+def launch_row(timings: list[tuple[float, float]]) -> tuple[str, str]:
+    return ("`evaluate` of 2 expert episodes of 20 steps in 2 workers, whole command: forkserver started at the "
+            "first worker (before) / by the entry point, before torch (now / before)",
+            _before_now(timings, 1, " s"))  # fmt: skip
+
+
 def scaling(speeds: dict[str, list[float]]) -> tuple[float, float, float]:
     """The 1 -> 2 envs ratio: median and range over the rounds (each round's two figures side by side)."""
     return _ratios(zip(speeds["1 env"], speeds["2 envs"]))
@@ -168,9 +202,14 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=4, help="episodes per measurement")
     parser.add_argument("--pairs", type=int, default=3, help="rounds of the setups, in turn")
     parser.add_argument("--start_only", choices=("spawn", "forkserver"), help=argparse.SUPPRESS)
+    parser.add_argument("--launch_only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.start_only:  # one worker_starts measurement, in this fresh process
         print(json.dumps(start_once(args.start_only)))
+        return
+    if args.launch_only:  # the command-start rows alone
+        label, value = launch_row(launch_starts(args.pairs))
+        print(f"{label}: {value}")
         return
     labels = [label for label, *_ in SETUPS]
     print(f"steps/s, median of {args.pairs} rounds of the setups in turn; 1 -> 2 envs: median ratio (range)")
@@ -183,6 +222,8 @@ def main() -> None:
     print(f"{label}: {value}")
     for label, value in start_rows(worker_starts(args.pairs)):
         print(f"{label}: {value}")
+    label, value = launch_row(launch_starts(args.pairs))
+    print(f"{label}: {value}")
 
 
 if __name__ == "__main__":

@@ -1,3 +1,3 @@
-from dagger_lightning.cli import main
+from dagger_lightning.launch import main
 
 main()

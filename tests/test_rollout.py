@@ -142,7 +142,8 @@ def test_workers_fork_from_the_preloaded_server_with_the_environment_of_their_st
     # Forked workers would otherwise have the forkserver's environment, from when it started.
     import multiprocessing.forkserver
 
-    from dagger_lightning.dagger.workers import EpisodeWorkers, worker_context
+    from dagger_lightning.dagger.server import worker_context
+    from dagger_lightning.dagger.workers import EpisodeWorkers
 
     assert worker_context().get_start_method() == "forkserver"
     first = EpisodeWorkers([1], CountdownEnv)  # the forkserver runs from here on
@@ -155,6 +156,42 @@ def test_workers_fork_from_the_preloaded_server_with_the_environment_of_their_st
     finally:
         envs.close()
     assert [r.length for r in results] == [10, 10, 10]
+
+
+_STARTED_EARLY = """
+import multiprocessing.forkserver, sys
+from dagger_lightning.dagger.server import start_server
+assert start_server()
+early = sorted(m for m in ("torch", "lightning", "numpy", "gymnasium") if m in sys.modules)
+server = multiprocessing.forkserver._forkserver._forkserver_pid
+from dagger_lightning.dagger.rollout import env_factory
+from dagger_lightning.dagger.workers import EpisodeWorkers
+envs = EpisodeWorkers([1, 1], env_factory("normal", 20))
+parents = [int(open(f"/proc/{p.pid}/stat").read().rsplit(")", 1)[1].split()[1]) for p in envs.processes]
+envs.close()
+print(early, parents == [server, server])
+"""
+
+
+def test_the_forkserver_starts_before_the_main_process_imports_torch_and_forks_the_workers():
+    # The entry point (launch) starts it first so that its imports run beside the main process's.
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _STARTED_EARLY], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split("\n")[-2] == "[] True"
+
+
+def test_only_commands_that_drive_workers_start_the_forkserver_early():
+    from dagger_lightning.launch import drives_workers
+
+    assert drives_workers(["fit", "--config", "configs/quickstart.yaml"])
+    assert drives_workers(["evaluate", "--ckpt_path", "best.ckpt"])
+    assert not drives_workers(["fit", "--config", "configs/quickstart.yaml", "--print_config"])
+    assert not drives_workers(["evaluate", "--help"])
+    assert not drives_workers(["report", "runs/quickstart"])
+    assert not drives_workers([])
 
 
 def test_a_learner_on_an_accelerator_is_not_shipped_to_env_workers():

@@ -1,4 +1,4 @@
-"""What the env workers' forkserver holds before it forks them (``workers.worker_context``).
+"""What the env workers' forkserver holds before it forks them (``server.worker_context``).
 
 A spawned worker imports torch, Lightning and the env on its own and loads the fast
 renderer's compiled kernels again: seconds of CPU per worker, and ~350 MB that no other

@@ -15,7 +15,8 @@ cores run out. Each worker's torch gets ``cores // workers`` threads.
 Workers are forked from a forkserver that has imported ``preload`` (torch, Lightning, the
 learners, the env and the renderer's kernels), so the workers share those pages instead of
 each importing them again (the server imports once, before its first fork; each fork then
-takes milliseconds); where the platform has no forkserver they are spawned.
+takes milliseconds; ``fit`` and ``evaluate`` start it before they import torch, ``launch``);
+where the platform has no forkserver they are spawned (``server.worker_context``).
 
 An episode's draws come from its own seed (``rollout``), so it is the same
 wherever it runs, up to the float order of a forward pass over the frames beside
@@ -25,7 +26,6 @@ it in its worker. A policy on an accelerator stays in the main process
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import os
 import pickle
 import time
@@ -38,6 +38,8 @@ import numpy as np
 from gymnasium.vector import AutoresetMode, SyncVectorEnv
 from gymnasium.vector.utils import CloudpickleWrapper, concatenate, create_empty_array
 
+from dagger_lightning.dagger.server import worker_context
+
 
 class EnvWorkerDied(RuntimeError):
     """An env worker process ended in the middle of a rollout."""
@@ -45,20 +47,6 @@ class EnvWorkerDied(RuntimeError):
 
 class EnvWorkerFailed(RuntimeError):
     """An env worker raised while it drove an episode (its traceback is the message's end)."""
-
-
-def worker_context(start_method: str | None = None) -> mp.context.BaseContext:
-    """How env workers start: by default forked from a server that has imported ``preload``
-    (its modules and the renderer's kernels shared between the workers) where the
-    platform has forkserver, else spawned (each worker imports everything itself);
-    ``start_method`` ``spawn`` asks for spawned ones."""
-    if start_method not in (None, "forkserver", "spawn"):
-        raise ValueError(f"Unknown start_method {start_method!r}; valid: forkserver, spawn.")
-    if start_method == "spawn" or "forkserver" not in mp.get_all_start_methods():
-        return mp.get_context("spawn")
-    context = mp.get_context("forkserver")
-    context.set_forkserver_preload(["dagger_lightning.dagger.preload"])
-    return context
 
 
 def worker_died(processes: list) -> EnvWorkerDied:
@@ -117,7 +105,7 @@ class LiveSyncVectorEnv(SyncVectorEnv):
 class EpisodeWorkers:
     """Worker processes, ``sizes[i]`` labelled envs in worker ``i``, that drive the episodes
     ``rollout`` hands them with the rule it ships (see the module's docstring); torch gets
-    ``threads`` threads in each; ``start_method`` is ``worker_context``'s."""
+    ``threads`` threads in each; ``start_method`` is ``server.worker_context``'s."""
 
     def __init__(self, sizes: list[int], env_fn: Callable, threads: int = 1, start_method: str | None = None) -> None:
         if not sizes or min(sizes) < 1:

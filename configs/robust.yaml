@@ -32,7 +32,10 @@
 # Ten rounds from scratch (--dagger.rounds 10, training seeds 0 and 1, with seed 3's resumed run, 2026-12-21):
 # normal 916.1 and random 867.4 on the test seeds against these seeds' 916.9 and 865.0, green 903.0 (915.2), color3
 # 898.2 (913.3), fits of 40-51 min on a slow, shared hour; not adopted (docs/results/robust.md, fourth session
-# of 2026-12-21).
+# of 2026-12-21). Its rounds 4-6 driven as one policy (run_rounds_dev.sh S 4-6, training seeds 1 and 2, development
+# seeds, 2026-12-22): normal -6.0, random +9.6, lowcontrast +5.0 against best.ckpt, every interval across zero, at 1.8x
+# the evaluation time (rounds 2-6: -4.8, +7.4, +4.1 at 2.7x); not adopted (docs/results/robust.md, session of
+# 2026-12-22).
 # Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy

@@ -13,10 +13,17 @@ Rounds: per seed that has one, the ensemble of the run's validated rounds
 where it holds the last round, whose weights last.ckpt holds too), and the per-track
 differences pooled over the seeds (two-level bootstrap: seeds drawn, then their tracks;
 ``dagger_lightning.evaluation.intervals``).
+
+    python docs/results/robust/ensembles.py robust-keep-rounds 1 2 --dev
+
+``--dev``: the development seeds instead (``run_rounds_dev.sh``): per seed best.ckpt and each
+span of rounds driven as one (``dev_rounds{FIRST}-{LAST}_PALETTE.json``), and per span its
+difference from best.ckpt track by track, pooled over the seeds as above.
 """
 
 import argparse
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -93,11 +100,43 @@ def rounds_table(name: str, seeds: list[str]) -> list[str]:
     return lines
 
 
+DEV_PALETTES = ("normal", "random", "lowcontrast")
+
+
+def dev_rounds_table(name: str, seeds: list[str]) -> list[str]:
+    """``run_rounds_dev.sh``'s files: best.ckpt and each span of rounds, on the development seeds."""
+    rows, differences = [], {}
+    for s in seeds:
+        folder = HERE / name / f"seed{s}"
+        chosen = int(report.best_checkpoint_record(report.load_run(folder))["round"])
+        rows.append(
+            [f"seed {s}: best.ckpt (round {chosen})", *(cell(folder / f"dev_best_{p}.json") for p in DEV_PALETTES)]
+        )
+        spans = sorted({m.group(1) for f in folder.glob("dev_rounds*_*.json")
+                        if (m := re.match(r"dev_rounds(\d+-\d+)_", f.name))})  # fmt: skip
+        for span in spans:
+            rows.append(
+                [f"seed {s}: rounds {span}", *(cell(folder / f"dev_rounds{span}_{p}.json") for p in DEV_PALETTES)]
+            )
+            for p in DEV_PALETTES:
+                x, best = returns(folder / f"dev_rounds{span}_{p}.json"), returns(folder / f"dev_best_{p}.json")
+                if x is not None and best is not None:
+                    differences.setdefault(span, {q: [] for q in DEV_PALETTES})[p].append(_paired(x, [best]))
+    for span, by_palette in sorted(differences.items()):
+        cells = [f"{intervals.interval(runs)} ({len(runs)})" if runs else "—" for runs in by_palette.values()]
+        rows.append([f"rounds {span} - best.ckpt, per track (seeds)", *cells])
+    return report._table(["development seeds", *DEV_PALETTES], rows)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("name", help="the run_recipe.sh NAME (docs/results/robust/NAME)")
     parser.add_argument("seeds", nargs="+", help="the training seeds the ensemble joined")
+    parser.add_argument("--dev", action="store_true", help="run_rounds_dev.sh's development-seed files instead")
     args = parser.parse_args()
+    if args.dev:
+        print("\n".join(dev_rounds_table(args.name, args.seeds)))
+        return
     print("\n".join(seed_table(args.name, args.seeds)))
     lines = rounds_table(args.name, args.seeds)
     if lines:

@@ -133,18 +133,23 @@ def start_once(start_method: str) -> dict[str, float]:
     return {"seconds": seconds, "pss_mb": pss}
 
 
+def _run(command: list[str], what: str) -> tuple[str, float]:
+    """A bench subprocess's stdout and wall seconds; its stderr's end in the error if it fails."""
+    start = time.perf_counter()
+    out = subprocess.run(command, capture_output=True, text=True)
+    if out.returncode != 0:
+        raise RuntimeError(f"the {what} bench failed: {out.stderr[-2000:]}")
+    return out.stdout, time.perf_counter() - start
+
+
 def worker_starts(pairs: int = 3) -> list[tuple[dict, dict]]:
     """(spawned, forked) ``start_once`` figures, each in a fresh process, ``pairs`` times in turn."""
-    figures = []
-    for _ in range(pairs):
-        pair = []
-        for method in ("spawn", "forkserver"):
-            out = subprocess.run([sys.executable, __file__, "--start_only", method], capture_output=True, text=True)
-            if out.returncode != 0:
-                raise RuntimeError(f"the worker start bench ({method}) failed: {out.stderr[-2000:]}")
-            pair.append(json.loads(out.stdout.strip().splitlines()[-1]))
-        figures.append((pair[0], pair[1]))
-    return figures
+
+    def once(method: str) -> dict:
+        stdout, _ = _run([sys.executable, __file__, "--start_only", method], f"worker start ({method})")
+        return json.loads(stdout.strip().splitlines()[-1])
+
+    return [(once("spawn"), once("forkserver")) for _ in range(pairs)]
 
 
 def start_rows(figures: list[tuple[dict, dict]]) -> list[tuple[str, str]]:
@@ -166,17 +171,8 @@ ENTRY_POINTS = {  # before: the entry point as it was; now: python -m dagger_lig
 
 def launch_starts(pairs: int = 3) -> list[tuple[float, float]]:
     """(before, now) seconds of the whole ``evaluate`` command of ``LAUNCH_ARGS``, ``pairs`` times in turn."""
-    figures = []
-    for _ in range(pairs):
-        pair = []
-        for entry in ENTRY_POINTS.values():
-            start = time.perf_counter()
-            out = subprocess.run([*entry, *LAUNCH_ARGS], capture_output=True, text=True)
-            if out.returncode != 0:
-                raise RuntimeError(f"the command start bench failed: {out.stderr[-2000:]}")
-            pair.append(time.perf_counter() - start)
-        figures.append((pair[0], pair[1]))
-    return figures
+    before, now = ([*entry, *LAUNCH_ARGS] for entry in ENTRY_POINTS.values())
+    return [(_run(before, "command start")[1], _run(now, "command start")[1]) for _ in range(pairs)]
 
 
 def launch_row(timings: list[tuple[float, float]]) -> tuple[str, str]:
@@ -207,9 +203,8 @@ def main() -> None:
     if args.start_only:  # one worker_starts measurement, in this fresh process
         print(json.dumps(start_once(args.start_only)))
         return
-    if args.launch_only:  # the command-start rows alone
-        label, value = launch_row(launch_starts(args.pairs))
-        print(f"{label}: {value}")
+    if args.launch_only:  # the command-start row alone
+        print("{}: {}".format(*launch_row(launch_starts(args.pairs))))
         return
     labels = [label for label, *_ in SETUPS]
     print(f"steps/s, median of {args.pairs} rounds of the setups in turn; 1 -> 2 envs: median ratio (range)")
@@ -222,8 +217,7 @@ def main() -> None:
     print(f"{label}: {value}")
     for label, value in start_rows(worker_starts(args.pairs)):
         print(f"{label}: {value}")
-    label, value = launch_row(launch_starts(args.pairs))
-    print(f"{label}: {value}")
+    print("{}: {}".format(*launch_row(launch_starts(args.pairs))))
 
 
 if __name__ == "__main__":

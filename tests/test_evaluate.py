@@ -17,6 +17,9 @@ def test_json_has_the_contract_fields(tmp_path):
     assert [e["seed"] for e in result["episodes"]] == [1000, 1001]
     assert {"seed", "return", "length", "lap_finished"} <= set(result["episodes"][0])
     assert result["episodes"][0]["palette"] == "purple"
+    # The expert neither stalls nor turns round; the counts are there per episode and in all.
+    assert [(e["stalled_steps"], e["wrong_way_steps"]) for e in result["episodes"]] == [(0, 0), (0, 0)]
+    assert result["failures"]["stalled"] == result["failures"]["wrong_way"] == 0
 
 
 def test_palette_all_nests_every_palette(tmp_path):

@@ -2,6 +2,7 @@
 workers keep their cores, and a worker's death or error is one clear error."""
 
 import os
+from dataclasses import replace
 
 import gymnasium as gym
 import numpy as np
@@ -318,3 +319,70 @@ def test_a_live_sync_env_never_steps_or_resets_a_slot_without_an_episode():
             envs.step(np.zeros((3, 3), np.float32))
     finally:
         envs.close()
+
+
+class ScriptedEnv(CountdownEnv):
+    """100 steps: a new tile (reward 3) on each of the first 20, then -0.1 a step; the car points
+    against the road (heading error pi) in states 40-69."""
+
+    def reset(self, seed=None, options=None):
+        self.t, self.left = 0, 100
+        return np.zeros((96, 96, 3), np.uint8), self._scripted()
+
+    def step(self, action):
+        self.t += 1
+        return np.zeros((96, 96, 3), np.uint8), 3.0 if self.t <= 20 else -0.1, self.t == 100, False, self._scripted()
+
+    def _scripted(self):
+        info = {**self._info(), "lap_finished": False}
+        info["track_error"] = np.array([0.0, np.pi if 40 <= self.t < 70 else 0.1], np.float32)
+        return info
+
+
+def test_stalled_and_wrong_way_steps_are_counted_per_episode():
+    from dagger_lightning.dagger.rollout import STALL_STEPS
+    from dagger_lightning.evaluation.evaluate import failures
+
+    envs = SyncVectorEnv([ScriptedEnv], autoreset_mode=AutoresetMode.DISABLED)
+    try:
+        (result,) = rollout(envs, [5], policy=None, beta=1.0)
+    finally:
+        envs.close()
+    # The last new tile came with step 20; every step after step 20 + STALL_STEPS is a stalled one.
+    assert result.length == 100 and result.stalled_steps == 100 - 20 - STALL_STEPS
+    assert result.wrong_way_steps == 30 and result.as_json()["wrong_way_steps"] == 30
+    fail = failures([result, replace(result, stalled_steps=0, wrong_way_steps=0, episode_return=900.0)])
+    assert fail["stalled"] == 0 and fail["wrong_way"] == 0  # 30 of each: under the 50 an episode needs
+    fail = failures([replace(result, wrong_way_steps=60), replace(result, episode_return=900.0, wrong_way_steps=0)])
+    assert fail["wrong_way"] == 1 and fail["mean_return_not_wrong_way"] == 900.0
+
+
+class TurnedRound(gym.Wrapper):
+    """CarRacing whose car starts on the first tile facing back along the track."""
+
+    def reset(self, **kwargs):
+        from gymnasium.envs.box2d.car_dynamics import Car
+
+        obs, info = self.env.reset(**kwargs)
+        race = self.env.unwrapped
+        race.car.destroy()
+        _, beta, x, y = race.track[0]
+        race.car = Car(race.world, beta + np.pi, x, y)
+        return obs, info
+
+
+def test_a_car_that_starts_facing_back_along_the_road_counts_wrong_way_steps():
+    from dagger_lightning.dagger.rollout import ExpertLabels
+    from dagger_lightning.dagger.workers import LiveSyncVectorEnv
+    from dagger_lightning.envs import make_env
+
+    counts = []
+    for wrap in (lambda env: env, TurnedRound):
+        envs = LiveSyncVectorEnv([lambda wrap=wrap: ExpertLabels(wrap(make_env("normal", max_episode_steps=150)))])
+        try:
+            (result,) = rollout(envs, [1000], policy=None, beta=1.0)
+        finally:
+            envs.close()
+        counts.append(result.wrong_way_steps)
+    # The expert drives the track its way; turned round, it points against the road until it has turned.
+    assert counts[0] == 0 and 0 < counts[1] < 150

@@ -599,6 +599,7 @@ class DAggerCallback(L.Callback):
             metrics["dagger/collect_return_mean"] = stats["return_mean"]
             metrics["dagger/learner_fraction"] = stats["learner_fraction"]
             metrics["dagger/expert_agreement"] = stats["expert_agreement"]
+            metrics["dagger/collect_wrong_way_fraction"] = stats["wrong_way_fraction"]
         self._log(trainer, metrics)
         rank_zero_info(
             f"DAgger round {round_index}: {self._describe(beta)}, {labels} labels ({expert_steps} expert-driven), "
@@ -642,6 +643,7 @@ class DAggerCallback(L.Callback):
             "dagger/return_std": stats["return_std"],
             "dagger/return_min": stats["return_min"],
             "dagger/lap_rate": stats["lap_rate"],
+            "dagger/stalled_rate": stats["stalled_rate"],
             "dagger/expert_agreement_val": stats["expert_agreement"],
             "dagger/selection_score": score,
             "dagger/best_return": self.best_return,

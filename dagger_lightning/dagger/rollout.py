@@ -25,6 +25,7 @@ training's ``SegmentedPolicy``), and an ``action_set``; nothing here knows the m
 
 from __future__ import annotations
 
+import math
 import os
 from collections.abc import Callable, Sequence
 from contextlib import contextmanager
@@ -74,6 +75,18 @@ class ExpertLabels(gym.Wrapper):
         info["expert_action"], info["track_error"] = self.expert.label(self.env)
 
 
+# A car whose heading is more than this from the road's direction (radians) drives the wrong way.
+# Off the road the expert's place on the line is the nearest point that agrees with the
+# car's heading (``PIDExpert._nearest``), so only a car on the road can count as wrong-way.
+WRONG_WAY_HEADING = math.pi / 2
+# The expert reaches a new tile every 2-3 steps; this many steps without one is a stall.
+STALL_STEPS = 50
+# An episode that spends this many steps (a second of driving) stalled, or pointing against the
+# road, counts as stalled or driven the wrong way; a spin that the car comes out of forwards
+# takes a few steps.
+FAILURE_STEPS = 50
+
+
 @dataclass
 class EpisodeResult:
     """Outcome of one rollout episode (the contract's per-episode JSON fields and more).
@@ -86,6 +99,13 @@ class EpisodeResult:
             those where its classes were the expert's, and the steps where it ran.
         expert_steps: the steps the expert drove.
         labelled_steps: the states the expert labelled (the record's length).
+        wrong_way_steps: the steps the car spent on the road pointing against its direction
+            (heading error above ``WRONG_WAY_HEADING``): after a spin, a frame of the road
+            looks the same both ways, and a car driving back over tiles it has visited
+            loses 0.1 a step and finishes no lap.
+        stalled_steps: the steps taken more than ``STALL_STEPS`` after the car last reached a
+            new tile: stuck on the grass, driving the wrong way, or driving again over a
+            stretch it has done (after cutting across to a part of the track it had passed).
     """
 
     seed: int
@@ -99,6 +119,9 @@ class EpisodeResult:
     compared_steps: int = 0
     expert_steps: int = 0
     labelled_steps: int = 0
+    wrong_way_steps: int = 0
+    stalled_steps: int = 0
+    last_new_tile: int = field(default=0, repr=False)
     record: EpisodeRecord | None = None
     video: np.ndarray | None = field(default=None, repr=False)
 
@@ -110,6 +133,8 @@ class EpisodeResult:
             "lap_finished": self.lap_finished,
             "palette": self.palette,
             "colour_gap": round(float(self.colour_gap), 1),
+            "wrong_way_steps": self.wrong_way_steps,
+            "stalled_steps": self.stalled_steps,
         }
 
 
@@ -595,8 +620,10 @@ class _Lane:
         """Let the rule decide for every slot, keep what the episodes need, and start the step."""
         step = rule.step(self.slots.episodes, self.obs, self.seen.track_error)
         actions, agrees = _executed_actions(step, self.seen.expert_actions, action_set, expert_transform)
+        wrong_way = np.abs(self.seen.track_error[:, 1]) > WRONG_WAY_HEADING
         for slot, episode in enumerate(self.slots.episodes):
             if episode is not None:
+                episode.result.wrong_way_steps += int(wrong_way[slot])
                 _observe(episode, self.obs[slot], self.seen.expert_actions[slot], step.expert_acts[slot],
                          step.labelled[slot], None if agrees is None else agrees[slot], rec)  # fmt: skip
         self.step, self.actions, self.in_flight = step, actions, True
@@ -635,8 +662,12 @@ def _advance(episodes, step: Step, reward, terminated, truncated, info, obs,
             if terminated[slot] or truncated[slot]:
                 idle_ended.append(slot)
             continue
-        episode.result.episode_return += float(reward[slot])
-        episode.result.length += 1
+        result = episode.result
+        result.episode_return += float(reward[slot])
+        result.length += 1
+        if reward[slot] > 0:  # a new tile (each pays 1000 / tiles against the step's -0.1)
+            result.last_new_tile = result.length
+        result.stalled_steps += int(result.length - result.last_new_tile > STALL_STEPS)
         if rec.keep_frames and step.labelled[slot]:
             episode.rewards.append(float(reward[slot]))
         if terminated[slot] or truncated[slot] or (step.stop is not None and step.stop[slot]):
@@ -654,7 +685,8 @@ def _restart(slots: _Slots, finished: list[int], obs: np.ndarray, seen: _Privile
 
 
 def summarise(results: list[EpisodeResult]) -> dict[str, float]:
-    """Mean, std and min return, lap rate, learner share and expert agreement."""
+    """Mean, std and min return, lap rate, learner share, expert agreement, the share of steps
+    driven the wrong way and of episodes that stalled (``FAILURE_STEPS`` stalled steps or more)."""
     returns = np.array([r.episode_return for r in results], dtype=np.float64)
     steps = sum(r.length for r in results)
     compared = sum(r.compared_steps for r in results)
@@ -666,4 +698,6 @@ def summarise(results: list[EpisodeResult]) -> dict[str, float]:
         "steps": float(steps),
         "learner_fraction": sum(r.learner_steps for r in results) / max(steps, 1),
         "expert_agreement": sum(r.agreement_steps for r in results) / max(compared, 1),
+        "wrong_way_fraction": sum(r.wrong_way_steps for r in results) / max(steps, 1),
+        "stalled_rate": float(np.mean([r.stalled_steps >= FAILURE_STEPS for r in results])),
     }

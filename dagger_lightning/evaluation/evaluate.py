@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from dagger_lightning.actions import MODES, STEERING_DECODES, ActionSet
-from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
+from dagger_lightning.dagger.rollout import FAILURE_STEPS, default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, TEST_PALETTES, check_palette
 from dagger_lightning.envs.palettes import AMBIGUOUS_GAP, LOW_CONTRAST
 from dagger_lightning.experts import ExpertConfig
@@ -206,6 +206,7 @@ def evaluate(
         "min_return": stats["return_min"],
         "lap_rate": stats["lap_rate"],
         "ambiguous": ambiguity(results),
+        "failures": failures(results),
         "steps_per_second": stats["steps"] / max(elapsed, 1e-9),
         "steering_decode": steering_decode,
         "test_draws": test_draws,
@@ -227,6 +228,21 @@ def ambiguity(results) -> dict[str, Any]:
     }
 
 
+def failures(results) -> dict[str, Any]:
+    """How many episodes stalled (spent ``FAILURE_STEPS`` steps or more, in all, more than
+    ``STALL_STEPS`` after reaching a new tile) and how many drove the wrong way for as long,
+    each with the return on the other episodes. A car that turns round after a spin, or cuts
+    across to a stretch it has passed, drives on over tiles it has visited: on one frame the
+    road looks the same both ways and the same on every lap, so a policy that reads one frame
+    cannot tell."""
+    out: dict[str, Any] = {"steps_at_least": FAILURE_STEPS}
+    for name, steps in (("stalled", lambda r: r.stalled_steps), ("wrong_way", lambda r: r.wrong_way_steps)):
+        others = [r.episode_return for r in results if steps(r) < FAILURE_STEPS]
+        out[name] = len(results) - len(others)
+        out[f"mean_return_not_{name}"] = float(np.mean(others)) if others else None
+    return out
+
+
 def summary_line(result: dict[str, Any]) -> str:
     n = len(result["episodes"])
     laps = sum(e["lap_finished"] for e in result["episodes"])
@@ -235,7 +251,7 @@ def summary_line(result: dict[str, Any]) -> str:
         f"+- {result['std_return']:.1f}, min {result['min_return']:.1f}, laps {laps}/{n} "
         f"(seeds {result['seed']}-{result['seed'] + n - 1})"
     )
-    return line + _ambiguity_note(result)
+    return line + _ambiguity_note(result) + _failure_note(result)
 
 
 def _ambiguity_note(result: dict[str, Any]) -> str:
@@ -249,8 +265,21 @@ def _ambiguity_note(result: dict[str, Any]) -> str:
     )
 
 
+def _failure_note(result: dict[str, Any]) -> str:
+    fail = result.get("failures")
+    if not fail or not (fail["stalled"] or fail["wrong_way"]):
+        return ""
+    rest = fail["mean_return_not_stalled"]
+    return (
+        f"; {fail['stalled']}/{len(result['episodes'])} episodes stalled for {fail['steps_at_least']}+ steps "
+        f"(mean {'n/a' if rest is None else f'{rest:.1f}'} on the others), {fail['wrong_way']} drove the wrong way "
+        "as long"
+    )
+
+
 def markdown_table(results: dict[str, dict[str, Any]]) -> str:
-    lines = ["| palette | mean | std | min | laps | ambiguous (mean on the others) |", "|---|---|---|---|---|---|"]
+    lines = ["| palette | mean | std | min | laps | ambiguous (mean on the others) | stalled, wrong way |",
+             "|---|---|---|---|---|---|---|"]  # fmt: skip
     for palette, r in results.items():
         laps = sum(e["lap_finished"] for e in r["episodes"])
         n = len(r["episodes"])
@@ -258,9 +287,14 @@ def markdown_table(results: dict[str, dict[str, Any]]) -> str:
         other = f" ({amb['mean_return_clear']:.1f})" if amb["episodes"] and amb["mean_return_clear"] is not None else ""
         lines.append(
             f"| {palette} | {r['mean_return']:.1f} | {r['std_return']:.1f} | {r['min_return']:.1f} | {laps}/{n} "
-            f"| {amb['episodes']}/{n}{other} |"
+            f"| {amb['episodes']}/{n}{other} | {_failures_cell(r, n)} |"
         )
     return "\n".join(lines)
+
+
+def _failures_cell(result: dict[str, Any], n: int) -> str:
+    fail = result.get("failures") or {"stalled": 0, "wrong_way": 0}
+    return f"{fail['stalled']}/{n}, {fail['wrong_way']}/{n}"
 
 
 def log_to_wandb(results: dict[str, dict[str, Any]], folder: str) -> str:
@@ -274,12 +308,14 @@ def log_to_wandb(results: dict[str, dict[str, Any]], folder: str) -> str:
     config = {"policy": first["policy"], "seed": first["seed"], "episodes": len(first["episodes"])}
     run = wandb.init(project="dagger_lightning", job_type="evaluate", dir=folder, config=config,
                      mode=os.environ.get("WANDB_MODE", "offline"), name=f"evaluate {first['policy']}")  # fmt: skip
-    columns = ["palette", "mean", "std", "min", "laps", "episodes", "ambiguous"]
+    columns = ["palette", "mean", "std", "min", "laps", "episodes", "ambiguous", "stalled", "wrong_way"]
     table = wandb.Table(columns=columns)
     for palette, r in results.items():
         laps = sum(e["lap_finished"] for e in r["episodes"])
         amb = (r.get("ambiguous") or {}).get("episodes", 0)
-        table.add_data(palette, r["mean_return"], r["std_return"], r["min_return"], laps, len(r["episodes"]), amb)
+        fail = r.get("failures") or {"stalled": 0, "wrong_way": 0}
+        table.add_data(palette, r["mean_return"], r["std_return"], r["min_return"], laps, len(r["episodes"]), amb,
+                       fail["stalled"], fail["wrong_way"])  # fmt: skip
         run.summary[f"evaluate/{palette}/mean_return"] = r["mean_return"]
     run.log({"evaluate/results": table})
     run.finish()

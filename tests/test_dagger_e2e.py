@@ -77,7 +77,7 @@ def test_wandb_offline_run_holds_the_round_keys(run):
     # The round metrics, and best.ckpt logged as a model artefact ("policy-<run id>").
     for key in ("dagger/round", "dagger/beta", "dagger/dataset_size", "dagger/return_mean",
                 "dagger/return_std", "dagger/learner_fraction", "dagger/expert_agreement", "train/loss",
-                "policy-", "best.ckpt"):  # fmt: skip
+                "dagger/stalled_rate", "dagger/collect_wrong_way_fraction", "policy-", "best.ckpt"):  # fmt: skip
         assert key.encode() in blob, key
 
 

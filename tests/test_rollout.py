@@ -270,7 +270,8 @@ class CountdownEnv(gym.Env):
 
     def _info(self):
         return {"expert_action": np.zeros(3, np.float32), "track_error": np.zeros(2, np.float32),
-                "palette": "normal", "colour_gap": 100.0, "lap_finished": self.left == 0}  # fmt: skip
+                "tiles_left": self.left, "palette": "normal", "colour_gap": 100.0,
+                "lap_finished": self.left == 0}  # fmt: skip
 
 
 def test_an_idle_slot_whose_env_ends_is_reset_while_the_others_drive_on():
@@ -322,8 +323,8 @@ def test_a_live_sync_env_never_steps_or_resets_a_slot_without_an_episode():
 
 
 class ScriptedEnv(CountdownEnv):
-    """100 steps: a new tile (reward 3) on each of the first 20, then -0.1 a step; the car points
-    against the road (heading error pi) in states 40-69."""
+    """100 steps on a track of 100 tiles: a new tile (reward 3) on each of the first 20, then -0.1
+    a step; the car points against the road (heading error pi) in states 40-69."""
 
     def reset(self, seed=None, options=None):
         self.t, self.left = 0, 100
@@ -334,7 +335,7 @@ class ScriptedEnv(CountdownEnv):
         return np.zeros((96, 96, 3), np.uint8), 3.0 if self.t <= 20 else -0.1, self.t == 100, False, self._scripted()
 
     def _scripted(self):
-        info = {**self._info(), "lap_finished": False}
+        info = {**self._info(), "lap_finished": False, "tiles_left": 100 - min(self.t, 20)}
         info["track_error"] = np.array([0.0, np.pi if 40 <= self.t < 70 else 0.1], np.float32)
         return info
 
@@ -351,10 +352,14 @@ def test_stalled_and_wrong_way_steps_are_counted_per_episode():
     # The last new tile came with step 20; every step after step 20 + STALL_STEPS is a stalled one.
     assert result.length == 100 and result.stalled_steps == 100 - 20 - STALL_STEPS
     assert result.wrong_way_steps == 30 and result.as_json()["wrong_way_steps"] == 30
+    assert result.tiles_left == 80  # one tile a rewarded step, out of 100
     fail = failures([result, replace(result, stalled_steps=0, wrong_way_steps=0, episode_return=900.0)])
     assert fail["stalled"] == 0 and fail["wrong_way"] == 0  # 30 of each: under the 50 an episode needs
     fail = failures([replace(result, wrong_way_steps=60), replace(result, episode_return=900.0, wrong_way_steps=0)])
     assert fail["wrong_way"] == 1 and fail["mean_return_not_wrong_way"] == 900.0
+    # Short of a lap by a few tiles is its own kind; a lap, or most of the track left, is not.
+    short = [replace(result, tiles_left=t, lap_finished=lap) for t, lap in ((3, False), (3, True), (80, False))]
+    assert failures(short)["missed_tiles"] == 1
 
 
 class TurnedRound(gym.Wrapper):
@@ -383,6 +388,8 @@ def test_a_car_that_starts_facing_back_along_the_road_counts_wrong_way_steps():
             (result,) = rollout(envs, [1000], policy=None, beta=1.0)
         finally:
             envs.close()
-        counts.append(result.wrong_way_steps)
-    # The expert drives the track its way; turned round, it points against the road until it has turned.
-    assert counts[0] == 0 and 0 < counts[1] < 150
+        counts.append((result.wrong_way_steps, result.tiles_left))
+    # The expert drives the track its way; turned round, it points against the road until it has
+    # turned. 150 steps cover part of a lap, so tiles are left either way.
+    assert counts[0][0] == 0 and 0 < counts[1][0] < 150
+    assert 0 < counts[0][1] < counts[1][1]

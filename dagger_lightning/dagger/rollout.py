@@ -52,8 +52,9 @@ class Policy(Protocol):
 
 
 class ExpertLabels(gym.Wrapper):
-    """Adds ``info["expert_action"]`` (the expert's action for the new state) and
-    ``info["track_error"]`` (``PIDExpert.track_error``) to reset and step."""
+    """Adds ``info["expert_action"]`` (the expert's action for the new state),
+    ``info["track_error"]`` (``PIDExpert.track_error``) and ``info["tiles_left"]`` (the
+    track's tiles no wheel has touched yet) to reset and step."""
 
     def __init__(self, env: gym.Env, expert: PIDExpert | None = None) -> None:
         super().__init__(env)
@@ -73,6 +74,8 @@ class ExpertLabels(gym.Wrapper):
     def _label(self, info: dict) -> None:
         # The track error is for the gated methods' simulated "human".
         info["expert_action"], info["track_error"] = self.expert.label(self.env)
+        race = self.env.unwrapped
+        info["tiles_left"] = len(race.track) - race.tile_visited_count
 
 
 # A car whose heading is more than this from the road's direction (radians) drives the wrong way.
@@ -106,6 +109,10 @@ class EpisodeResult:
         stalled_steps: the steps taken more than ``STALL_STEPS`` after the car last reached a
             new tile: stuck on the grass, driving the wrong way, or driving again over a
             stretch it has done (after cutting across to a part of the track it had passed).
+        tiles_left: the tiles no wheel had touched when the episode ended. CarRacing ends a
+            lap only once every tile is touched (its 95% rule reads the start tile, which the
+            car touches at the start), so a car that cut a corner past one tile drives on over
+            the lap it has done and stalls with a return of ~890 and no lap.
     """
 
     seed: int
@@ -121,6 +128,7 @@ class EpisodeResult:
     labelled_steps: int = 0
     wrong_way_steps: int = 0
     stalled_steps: int = 0
+    tiles_left: int = 0
     last_new_tile: int = field(default=0, repr=False)
     record: EpisodeRecord | None = None
     video: np.ndarray | None = field(default=None, repr=False)
@@ -135,6 +143,7 @@ class EpisodeResult:
             "colour_gap": round(float(self.colour_gap), 1),
             "wrong_way_steps": self.wrong_way_steps,
             "stalled_steps": self.stalled_steps,
+            "tiles_left": self.tiles_left,
         }
 
 
@@ -474,6 +483,7 @@ def _finish(episode: _Episode, info: dict, slot: int, terminated: bool, final_ob
     """Close an episode: complete its result, with its labelled record and video if kept."""
     result = episode.result
     result.lap_finished = bool(info["lap_finished"][slot])
+    result.tiles_left = int(info["tiles_left"][slot])
     if rec.keep_frames and episode.frames:  # a gated method may label nothing in an episode
         result.record = EpisodeRecord.labelled(
             frames=np.stack(episode.frames),

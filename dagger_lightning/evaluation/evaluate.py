@@ -29,6 +29,9 @@ from dagger_lightning.seeds import TEST_BASE, check_test_seed
 from dagger_lightning.visuals import attention_figure, enlarge, frame_strip, write_video
 
 POLICIES = ("expert", "expert-pid", "expert-quantised")
+# An episode that ends without a lap and at most this many tiles untouched went round the track
+# but cut past a tile or a few (a lap is 250-350 tiles).
+MISSED_TILES = 10
 
 
 @dataclass
@@ -231,13 +234,20 @@ def ambiguity(results) -> dict[str, Any]:
 def failures(results) -> dict[str, Any]:
     """How many episodes stalled (spent ``FAILURE_STEPS`` steps or more, in all, more than
     ``STALL_STEPS`` after reaching a new tile) and how many drove the wrong way for as long,
-    each with the return on the other episodes. A car that turns round after a spin, or cuts
+    each with the return on the other episodes, and how many ended without a lap with at most
+    ``MISSED_TILES`` tiles untouched (it went round, but cut past a tile). A car that turns round after a spin, or cuts
     across to a stretch it has passed, drives on over tiles it has visited: on one frame the
     road looks the same both ways and the same on every lap, so a policy that reads one frame
     cannot tell."""
-    out: dict[str, Any] = {"steps_at_least": FAILURE_STEPS}
-    for name, steps in (("stalled", lambda r: r.stalled_steps), ("wrong_way", lambda r: r.wrong_way_steps)):
-        others = [r.episode_return for r in results if steps(r) < FAILURE_STEPS]
+    out: dict[str, Any] = {"steps_at_least": FAILURE_STEPS, "tiles_at_most": MISSED_TILES}
+    kinds = {
+        "stalled": lambda r: r.stalled_steps >= FAILURE_STEPS,
+        "wrong_way": lambda r: r.wrong_way_steps >= FAILURE_STEPS,
+        # Round the track but no lap: CarRacing wants every tile touched.
+        "missed_tiles": lambda r: not r.lap_finished and 0 < r.tiles_left <= MISSED_TILES,
+    }
+    for name, failed in kinds.items():
+        others = [r.episode_return for r in results if not failed(r)]
         out[name] = len(results) - len(others)
         out[f"mean_return_not_{name}"] = float(np.mean(others)) if others else None
     return out
@@ -267,19 +277,20 @@ def _ambiguity_note(result: dict[str, Any]) -> str:
 
 def _failure_note(result: dict[str, Any]) -> str:
     fail = result.get("failures")
-    if not fail or not (fail["stalled"] or fail["wrong_way"]):
+    if not fail or not (fail["stalled"] or fail["wrong_way"] or fail.get("missed_tiles")):
         return ""
     rest = fail["mean_return_not_stalled"]
     return (
         f"; {fail['stalled']}/{len(result['episodes'])} episodes stalled for {fail['steps_at_least']}+ steps "
         f"(mean {'n/a' if rest is None else f'{rest:.1f}'} on the others), {fail['wrong_way']} drove the wrong way "
-        "as long"
+        f"as long, {fail.get('missed_tiles', 0)} went round short of a lap by {fail.get('tiles_at_most', 0)} tiles "
+        "or fewer"
     )
 
 
 def markdown_table(results: dict[str, dict[str, Any]]) -> str:
-    lines = ["| palette | mean | std | min | laps | ambiguous (mean on the others) | stalled, wrong way |",
-             "|---|---|---|---|---|---|---|"]  # fmt: skip
+    lines = ["| palette | mean | std | min | laps | ambiguous (mean on the others) "
+             "| stalled, wrong way, missed tiles |", "|---|---|---|---|---|---|---|"]  # fmt: skip
     for palette, r in results.items():
         laps = sum(e["lap_finished"] for e in r["episodes"])
         n = len(r["episodes"])
@@ -293,8 +304,8 @@ def markdown_table(results: dict[str, dict[str, Any]]) -> str:
 
 
 def _failures_cell(result: dict[str, Any], n: int) -> str:
-    fail = result.get("failures") or {"stalled": 0, "wrong_way": 0}
-    return f"{fail['stalled']}/{n}, {fail['wrong_way']}/{n}"
+    fail = result.get("failures") or {}
+    return ", ".join(f"{fail.get(kind, 0)}/{n}" for kind in ("stalled", "wrong_way", "missed_tiles"))
 
 
 def log_to_wandb(results: dict[str, dict[str, Any]], folder: str) -> str:
@@ -308,14 +319,14 @@ def log_to_wandb(results: dict[str, dict[str, Any]], folder: str) -> str:
     config = {"policy": first["policy"], "seed": first["seed"], "episodes": len(first["episodes"])}
     run = wandb.init(project="dagger_lightning", job_type="evaluate", dir=folder, config=config,
                      mode=os.environ.get("WANDB_MODE", "offline"), name=f"evaluate {first['policy']}")  # fmt: skip
-    columns = ["palette", "mean", "std", "min", "laps", "episodes", "ambiguous", "stalled", "wrong_way"]
+    columns = ["palette", "mean", "std", "min", "laps", "episodes", "ambiguous", "stalled", "wrong_way", "missed_tiles"]
     table = wandb.Table(columns=columns)
     for palette, r in results.items():
         laps = sum(e["lap_finished"] for e in r["episodes"])
         amb = (r.get("ambiguous") or {}).get("episodes", 0)
-        fail = r.get("failures") or {"stalled": 0, "wrong_way": 0}
+        fail = r.get("failures") or {}
         table.add_data(palette, r["mean_return"], r["std_return"], r["min_return"], laps, len(r["episodes"]), amb,
-                       fail["stalled"], fail["wrong_way"])  # fmt: skip
+                       *(fail.get(kind, 0) for kind in ("stalled", "wrong_way", "missed_tiles")))  # fmt: skip
         run.summary[f"evaluate/{palette}/mean_return"] = r["mean_return"]
     run.log({"evaluate/results": table})
     run.finish()

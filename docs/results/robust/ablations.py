@@ -4,6 +4,7 @@
     python docs/results/robust/ablations.py quickstart-attention/0,1,2   # one row over three seeds
     python docs/results/robust/ablations.py netrand-only-seeded/0+quickstart-feedforward/1,2
     python docs/results/robust/ablations.py A/0,1,2 B/0,1,2 --difference   # and the row A - B
+    python docs/results/robust/ablations.py A/1,2 B/1,2 --difference --dev # development seeds
 
 Each cell is best.ckpt on the test seeds (40 episodes on normal, 20 on the others, from seed
 1000): mean ± std (min, laps finished). Beside them, the fit's wall time (``wall_time.txt``),
@@ -17,6 +18,9 @@ return minus the second's, with a 95% interval from the two-level bootstrap (tra
 then their episodes; ``evaluation.intervals.difference``) and, under the table, an exact
 permutation test of the per-seed means: the share of the ways to split all the seeds into two
 groups of those sizes whose mean difference is at least the observed one (one-sided).
+``--dev`` reads the development-seed files instead (``dev_best_PALETTE.json``, 20 episodes from
+seed 900000, on the palettes ``run_recipe.sh``'s ``DEV_PALETTES`` drove), the ones recipes are
+compared on.
 """
 
 import argparse
@@ -33,6 +37,8 @@ from dagger_lightning.evaluation import intervals
 
 HERE = Path(__file__).parent
 PALETTES = ("normal", *(p for p in TEST_PALETTES if p != "normal"))
+PREFIX = "eval_best_"  # the test seeds' files; --dev: the development seeds'
+DEV_PALETTES = ("normal", "random", "lowcontrast")
 
 
 def cell(path: Path) -> str:
@@ -90,7 +96,7 @@ def pooled_cell(paths: list[Path]) -> str:
 
 def _tested(run: str, palette: str) -> list[dict] | None:
     """Every seed's best.ckpt test file of the palette, read; None where one of them is missing."""
-    paths = [f / f"eval_best_{palette}.json" for f in folders(run)]
+    paths = [f / f"{PREFIX}{palette}.json" for f in folders(run)]
     return [json.loads(path.read_text()) for path in paths] if all(path.is_file() for path in paths) else None
 
 
@@ -123,10 +129,10 @@ def row(run: str) -> list[str]:
     seeds = folders(run)
     counted = np.array([labels(f) for f in seeds]).mean(axis=0).round().astype(int)
     if len(seeds) == 1:
-        cells = [cell(seeds[0] / f"eval_best_{p}.json") for p in PALETTES]
+        cells = [cell(seeds[0] / f"{PREFIX}{p}.json") for p in PALETTES]
         fit = _minutes(_fit_total(seeds[0]))
     else:
-        cells = [pooled_cell([f / f"eval_best_{p}.json" for f in seeds]) for p in PALETTES]
+        cells = [pooled_cell([f / f"{PREFIX}{p}.json" for f in seeds]) for p in PALETTES]
         seconds = [_fit_total(f) for f in seeds]
         fit = "—" if None in seconds else f"{_minutes(np.mean(seconds))} (mean)"
     by_name: dict[str, list[str]] = {}
@@ -144,7 +150,10 @@ if __name__ == "__main__":
         help="NAME/SEED (docs/results/robust/NAME/seedSEED), NAME/0,1,2 or A/0+B/1,2 for one row over seeds",
     )
     parser.add_argument("--difference", action="store_true", help="with two rows: add the first minus the second")
+    parser.add_argument("--dev", action="store_true", help="the development seeds' files (normal, random, lowcontrast)")
     args = parser.parse_args()
+    if args.dev:
+        PREFIX, PALETTES = "dev_best_", DEV_PALETTES
     if args.difference and len(args.runs) != 2:
         parser.error(f"--difference compares two rows; got {len(args.runs)}: {' '.join(args.runs)}.")
     rows = [row(r) for r in args.runs] + ([difference_row(*args.runs)] if args.difference else [])

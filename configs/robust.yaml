@@ -36,10 +36,10 @@
 # seeds, 2026-12-22): normal -6.0, random +9.6, lowcontrast +5.0 against best.ckpt, every interval across zero, at 1.8x
 # the evaluation time (rounds 2-6: -4.8, +7.4, +4.1 at 2.7x); not adopted (docs/results/robust.md, session of
 # 2026-12-22).
-# Class weights (--model.class_weighting inverse-sqrt, training seeds 1 and 2, development seeds, 2026-12-22,
-# run_recipe.sh class-weights S): no episode turned round (0 of 120 against 8), 2 under 800 (against 11), the same
-# laps (104/120, tiles cut instead), normal +15.9, random +22.5, lowcontrast +27.8, every interval across zero;
-# not adopted yet (docs/results/robust.md, second session of 2026-12-22).
+# Class weights (--model.class_weighting inverse-sqrt, run_recipe.sh class-weights S, development seeds,
+# 2026-12-22): on seeds 1 and 2 no episode turned round (0 of 120 against 8) and 2 fell under 800 (against 11), at
+# the same laps (104/120, tiles cut instead); over seeds 1-3 normal +10.5, random +15.9, lowcontrast +42.2, every
+# interval across zero; not adopted yet (docs/results/robust.md, second session of 2026-12-22).
 # Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy

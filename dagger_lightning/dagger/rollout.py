@@ -88,6 +88,9 @@ STALL_STEPS = 50
 # road, counts as stalled or driven the wrong way; a spin that the car comes out of forwards
 # takes a few steps.
 FAILURE_STEPS = 50
+# An episode that ends without a lap and at most this many tiles untouched went round the track
+# but cut past a tile or a few (a lap is 250-350 tiles).
+MISSED_TILES = 10
 
 
 @dataclass
@@ -129,7 +132,6 @@ class EpisodeResult:
     wrong_way_steps: int = 0
     stalled_steps: int = 0
     tiles_left: int = 0
-    last_new_tile: int = field(default=0, repr=False)
     record: EpisodeRecord | None = None
     video: np.ndarray | None = field(default=None, repr=False)
 
@@ -145,6 +147,16 @@ class EpisodeResult:
             "stalled_steps": self.stalled_steps,
             "tiles_left": self.tiles_left,
         }
+
+
+# The ways an episode fails, each a test of its result: the one definition that summaries and
+# ``evaluate``'s counts read.
+FAILURES: dict[str, Callable[[EpisodeResult], bool]] = {
+    "stalled": lambda r: r.stalled_steps >= FAILURE_STEPS,
+    "wrong_way": lambda r: r.wrong_way_steps >= FAILURE_STEPS,
+    # Round the track but no lap: CarRacing wants every tile touched.
+    "missed_tiles": lambda r: not r.lap_finished and 0 < r.tiles_left <= MISSED_TILES,
+}
 
 
 def env_factory(
@@ -300,6 +312,7 @@ class _Episode:
         self.learner: list[bool] = []
         self.steps: list[int] = []
         self.rewards: list[float] = []  # the reward of each labelled state's step
+        self.last_new_tile = 0  # the step that last reached a new tile (``stalled_steps``)
         self.video: list[np.ndarray] = []
 
 
@@ -676,8 +689,8 @@ def _advance(episodes, step: Step, reward, terminated, truncated, info, obs,
         result.episode_return += float(reward[slot])
         result.length += 1
         if reward[slot] > 0:  # a new tile (each pays 1000 / tiles against the step's -0.1)
-            result.last_new_tile = result.length
-        result.stalled_steps += int(result.length - result.last_new_tile > STALL_STEPS)
+            episode.last_new_tile = result.length
+        result.stalled_steps += int(result.length - episode.last_new_tile > STALL_STEPS)
         if rec.keep_frames and step.labelled[slot]:
             episode.rewards.append(float(reward[slot]))
         if terminated[slot] or truncated[slot] or (step.stop is not None and step.stop[slot]):
@@ -696,7 +709,7 @@ def _restart(slots: _Slots, finished: list[int], obs: np.ndarray, seen: _Privile
 
 def summarise(results: list[EpisodeResult]) -> dict[str, float]:
     """Mean, std and min return, lap rate, learner share, expert agreement, the share of steps
-    driven the wrong way and of episodes that stalled (``FAILURE_STEPS`` stalled steps or more)."""
+    driven the wrong way and of episodes that stalled (``FAILURES["stalled"]``)."""
     returns = np.array([r.episode_return for r in results], dtype=np.float64)
     steps = sum(r.length for r in results)
     compared = sum(r.compared_steps for r in results)
@@ -709,5 +722,5 @@ def summarise(results: list[EpisodeResult]) -> dict[str, float]:
         "learner_fraction": sum(r.learner_steps for r in results) / max(steps, 1),
         "expert_agreement": sum(r.agreement_steps for r in results) / max(compared, 1),
         "wrong_way_fraction": sum(r.wrong_way_steps for r in results) / max(steps, 1),
-        "stalled_rate": float(np.mean([r.stalled_steps >= FAILURE_STEPS for r in results])),
+        "stalled_rate": float(np.mean([FAILURES["stalled"](r) for r in results])),
     }

@@ -21,7 +21,15 @@ from typing import Any
 import numpy as np
 
 from dagger_lightning.actions import MODES, STEERING_DECODES, ActionSet
-from dagger_lightning.dagger.rollout import FAILURE_STEPS, default_num_envs, make_vector_env, rollout, summarise
+from dagger_lightning.dagger.rollout import (
+    FAILURE_STEPS,
+    FAILURES,
+    MISSED_TILES,
+    default_num_envs,
+    make_vector_env,
+    rollout,
+    summarise,
+)
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, TEST_PALETTES, check_palette
 from dagger_lightning.envs.palettes import AMBIGUOUS_GAP, LOW_CONTRAST
 from dagger_lightning.experts import ExpertConfig
@@ -29,9 +37,6 @@ from dagger_lightning.seeds import TEST_BASE, check_test_seed
 from dagger_lightning.visuals import attention_figure, enlarge, frame_strip, write_video
 
 POLICIES = ("expert", "expert-pid", "expert-quantised")
-# An episode that ends without a lap and at most this many tiles untouched went round the track
-# but cut past a tile or a few (a lap is 250-350 tiles).
-MISSED_TILES = 10
 
 
 @dataclass
@@ -222,35 +227,33 @@ def ambiguity(results) -> dict[str, Any]:
 
     Such episodes are counted, never dropped: ``mean_return`` is over all of them.
     """
-    clear = [r.episode_return for r in results if not r.colour_gap < AMBIGUOUS_GAP]
+    ambiguous, clear = _count_and_rest(results, lambda r: r.colour_gap < AMBIGUOUS_GAP)
     return {
         "gap_below": AMBIGUOUS_GAP,
-        "episodes": len(results) - len(clear),
-        "share": (len(results) - len(clear)) / len(results),
-        "mean_return_clear": float(np.mean(clear)) if clear else None,
+        "episodes": ambiguous,
+        "share": ambiguous / len(results),
+        "mean_return_clear": clear,
     }
 
 
 def failures(results) -> dict[str, Any]:
-    """How many episodes stalled (spent ``FAILURE_STEPS`` steps or more, in all, more than
-    ``STALL_STEPS`` after reaching a new tile) and how many drove the wrong way for as long,
-    each with the return on the other episodes, and how many ended without a lap with at most
-    ``MISSED_TILES`` tiles untouched (it went round, but cut past a tile). A car that turns round after a spin, or cuts
-    across to a stretch it has passed, drives on over tiles it has visited: on one frame the
-    road looks the same both ways and the same on every lap, so a policy that reads one frame
-    cannot tell."""
+    """Per way of failing (``rollout.FAILURES``), how many episodes failed so and the return on the
+    others: stalled (``FAILURE_STEPS`` steps or more, in all, more than ``STALL_STEPS`` after
+    reaching a new tile), driven the wrong way for as long, and ended without a lap with at most
+    ``MISSED_TILES`` tiles untouched (it went round, but cut past a tile). A car that turns round
+    after a spin, or cuts across to a stretch it has passed, drives on over tiles it has visited:
+    on one frame the road looks the same both ways and the same on every lap, so a policy that
+    reads one frame cannot tell."""
     out: dict[str, Any] = {"steps_at_least": FAILURE_STEPS, "tiles_at_most": MISSED_TILES}
-    kinds = {
-        "stalled": lambda r: r.stalled_steps >= FAILURE_STEPS,
-        "wrong_way": lambda r: r.wrong_way_steps >= FAILURE_STEPS,
-        # Round the track but no lap: CarRacing wants every tile touched.
-        "missed_tiles": lambda r: not r.lap_finished and 0 < r.tiles_left <= MISSED_TILES,
-    }
-    for name, failed in kinds.items():
-        others = [r.episode_return for r in results if not failed(r)]
-        out[name] = len(results) - len(others)
-        out[f"mean_return_not_{name}"] = float(np.mean(others)) if others else None
+    for name, failed in FAILURES.items():
+        out[name], out[f"mean_return_not_{name}"] = _count_and_rest(results, failed)
     return out
+
+
+def _count_and_rest(results, picked) -> tuple[int, float | None]:
+    """How many of the episodes ``picked`` picks, and the mean return of the others (None: no others)."""
+    others = [r.episode_return for r in results if not picked(r)]
+    return len(results) - len(others), float(np.mean(others)) if others else None
 
 
 def summary_line(result: dict[str, Any]) -> str:
@@ -276,15 +279,14 @@ def _ambiguity_note(result: dict[str, Any]) -> str:
 
 
 def _failure_note(result: dict[str, Any]) -> str:
-    fail = result.get("failures")
-    if not fail or not (fail["stalled"] or fail["wrong_way"] or fail.get("missed_tiles")):
+    fail = result["failures"]
+    if not any(fail[kind] for kind in FAILURES):
         return ""
     rest = fail["mean_return_not_stalled"]
     return (
         f"; {fail['stalled']}/{len(result['episodes'])} episodes stalled for {fail['steps_at_least']}+ steps "
         f"(mean {'n/a' if rest is None else f'{rest:.1f}'} on the others), {fail['wrong_way']} drove the wrong way "
-        f"as long, {fail.get('missed_tiles', 0)} went round short of a lap by {fail.get('tiles_at_most', 0)} tiles "
-        "or fewer"
+        f"as long, {fail['missed_tiles']} went round short of a lap by {fail['tiles_at_most']} tiles or fewer"
     )
 
 
@@ -304,8 +306,7 @@ def markdown_table(results: dict[str, dict[str, Any]]) -> str:
 
 
 def _failures_cell(result: dict[str, Any], n: int) -> str:
-    fail = result.get("failures") or {}
-    return ", ".join(f"{fail.get(kind, 0)}/{n}" for kind in ("stalled", "wrong_way", "missed_tiles"))
+    return ", ".join(f"{result['failures'][kind]}/{n}" for kind in FAILURES)
 
 
 def log_to_wandb(results: dict[str, dict[str, Any]], folder: str) -> str:
@@ -319,14 +320,13 @@ def log_to_wandb(results: dict[str, dict[str, Any]], folder: str) -> str:
     config = {"policy": first["policy"], "seed": first["seed"], "episodes": len(first["episodes"])}
     run = wandb.init(project="dagger_lightning", job_type="evaluate", dir=folder, config=config,
                      mode=os.environ.get("WANDB_MODE", "offline"), name=f"evaluate {first['policy']}")  # fmt: skip
-    columns = ["palette", "mean", "std", "min", "laps", "episodes", "ambiguous", "stalled", "wrong_way", "missed_tiles"]
+    columns = ["palette", "mean", "std", "min", "laps", "episodes", "ambiguous", *FAILURES]
     table = wandb.Table(columns=columns)
     for palette, r in results.items():
         laps = sum(e["lap_finished"] for e in r["episodes"])
         amb = (r.get("ambiguous") or {}).get("episodes", 0)
-        fail = r.get("failures") or {}
         table.add_data(palette, r["mean_return"], r["std_return"], r["min_return"], laps, len(r["episodes"]), amb,
-                       *(fail.get(kind, 0) for kind in ("stalled", "wrong_way", "missed_tiles")))  # fmt: skip
+                       *(r["failures"][kind] for kind in FAILURES))  # fmt: skip
         run.summary[f"evaluate/{palette}/mean_return"] = r["mean_return"]
     run.log({"evaluate/results": table})
     run.finish()

@@ -27,7 +27,7 @@ import re
 from pathlib import Path
 
 import numpy as np
-from ablations import PALETTES, cell, pooled_cell
+from ablations import DEV_PALETTES, PALETTES, cell, pooled_cell
 
 from dagger_lightning import report
 from dagger_lightning.evaluation import intervals
@@ -98,9 +98,6 @@ def rounds_table(name: str, seeds: list[str]) -> list[str]:
         lines.append(f"\nrounds ensemble - last.ckpt on normal, over {len(against_last)} seeds: "
                      f"{intervals.interval(against_last)}")  # fmt: skip
     return lines
-
-
-DEV_PALETTES = ("normal", "random", "lowcontrast")
 
 
 def dev_rounds_table(name: str, seeds: list[str]) -> list[str]:

@@ -149,11 +149,38 @@ def test_checkpoint_reloads_identical_logits(name, tmp_path):
         ("recurrent", {"recurrent_steps": 0}, "recurrent_steps must be at least 1, got 0"),
         ("attention", {"init": "orthogonal"}, "Unknown init 'orthogonal'; valid: xavier, kaiming"),
         ("feedforward", {"steering_decode": "mode"}, "Unknown steering_decode 'mode'; valid: argmax, expected, local"),
+        ("feedforward", {"class_weighting": "inverse"}, "Unknown class_weighting 'inverse'; valid: none, inverse-sqrt"),
+        (
+            "feedforward",
+            {"class_weighting": "inverse-sqrt-pedal", "action_mode": "steering-only"},
+            "class_weighting 'inverse-sqrt-pedal' weighs the pedal head, and action_mode 'steering-only' has none",
+        ),
     ],
 )
 def test_bad_arguments(name, kwargs, message):
     with pytest.raises(ValueError, match=message):
         ARCHITECTURES[name](**kwargs)
+
+
+@pytest.mark.parametrize("weighting", ["inverse-sqrt", "inverse-sqrt-pedal"])
+def test_class_weights_follow_the_running_class_frequencies(weighting):
+    policy = ARCHITECTURES["feedforward"](class_weighting=weighting)
+    steer = torch.tensor([5] * 60 + [0] * 15)  # classes 5 and 0 at 4:1, the rest never seen
+    pedal = torch.tensor([1] * 64 + [2] * 16)
+    for _ in range(2000):  # the running counts (momentum 0.99) settle on the batch's counts
+        steer_weights = policy._class_weights(0, steer, "train")
+        pedal_weights = policy._class_weights(1, pedal, "train")
+    assert pedal_weights[2] / pedal_weights[1] == pytest.approx(2.0, rel=1e-3)  # sqrt(64 / 16)
+    assert pedal_weights.mean() == pytest.approx(1.0)
+    if weighting == "inverse-sqrt-pedal":  # the steering head's classes count alike, and its counts stay put
+        assert steer_weights is None
+        torch.testing.assert_close(policy.class_counts_0, torch.ones(11))
+    else:
+        assert steer_weights[0] / steer_weights[5] == pytest.approx(2.0, rel=1e-3)
+        assert steer_weights.mean() == pytest.approx(1.0)
+    counts = policy.class_counts_1.clone()
+    policy._class_weights(1, torch.zeros(80, dtype=torch.long), "val")  # validation reads the counts, never moves them
+    torch.testing.assert_close(policy.class_counts_1, counts)
 
 
 class _FixedLogits(torch.nn.Module):

@@ -40,8 +40,8 @@ from dagger_lightning.models.components.augment import RandomConvolution, build_
 
 FRAME_SIZE = 96  # CarRacing's observation is 96x96x3
 INITS = ("xavier", "kaiming")
-CLASS_WEIGHTINGS = ("none", "inverse-sqrt")
-# Momentum of the running class counts behind ``class_weighting="inverse-sqrt"``.
+CLASS_WEIGHTINGS = ("none", "inverse-sqrt", "inverse-sqrt-pedal")
+# Momentum of the running class counts behind ``class_weighting="inverse-sqrt"`` (and ``-pedal``).
 _COUNT_MOMENTUM = 0.99
 STAGES = ("train", "val")
 # Input normalisations. ``fixed``: (x - 0.5) / 0.25 for every frame. ``frame``: each
@@ -142,9 +142,11 @@ class PolicyModule(L.LightningModule):
         weight_decay: AdamW weight decay (the paper's L2 regularisation).
         dropout: dropout before and after the hidden layer, in [0, 1).
         init: weight initialisation, ``xavier`` (the paper's) or ``kaiming``.
-        class_weighting: ``none`` or ``inverse-sqrt`` (cross-entropy weights
+        class_weighting: ``none``, ``inverse-sqrt`` (cross-entropy weights
             proportional to 1/sqrt of each class's running frequency, so that rare
-            hard-steering classes count more).
+            hard-steering, braking and coasting classes count more) or
+            ``inverse-sqrt-pedal`` (the same on the pedal head only; the steering
+            head's classes count alike).
         jitter: strength of batch-wise colour and brightness jitter in training
             (0 disables it); 0.2 shifts brightness by up to +-20%.
         augment: training-only augmentations, applied in this order:
@@ -253,6 +255,11 @@ class PolicyModule(L.LightningModule):
             )
         self.save_hyperparameters(ignore=["trunk"])  # a module is no hyperparameter: the checkpoint records it
         self.action_set = ActionSet(action_mode, steering_buckets, steer_limit, gas, brake)
+        if class_weighting == "inverse-sqrt-pedal" and not self.action_set.predicts_pedals:
+            raise ValueError(
+                f"class_weighting 'inverse-sqrt-pedal' weighs the pedal head, and action_mode {action_mode!r} "
+                "has none; use 'inverse-sqrt' or 'none'."
+            )
         # Each bucket's steering, on the model's device: built once, not per rollout step. A copy
         # (torch.tensor), since the set's array is read-only and as_tensor would warn on every policy.
         steering = torch.tensor(self.action_set.steering_values, dtype=torch.float32)
@@ -550,7 +557,8 @@ class PolicyModule(L.LightningModule):
         return logits, (1.0 - F.cosine_similarity(a, b, dim=1)).mean()
 
     def _class_weights(self, head: int, target: torch.Tensor, stage: str) -> torch.Tensor | None:
-        if self.hparams.class_weighting == "none":
+        weighting = self.hparams.class_weighting
+        if weighting == "none" or (weighting == "inverse-sqrt-pedal" and self.action_set.head_names[head] != "pedal"):
             return None
         counts = getattr(self, f"class_counts_{head}")
         if stage == "train":

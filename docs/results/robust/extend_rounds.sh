@@ -6,7 +6,8 @@
 #   bash docs/results/robust/extend_rounds.sh FROM NAME SEED ROUNDS [FIT ARGUMENTS ...]
 #   bash docs/results/robust/extend_rounds.sh select-lowcontrast rounds10 0 10 \
 #       --dagger.validation_palettes "[normal, random, lowcontrast]" --dagger.keep_rounds true
-# The fit arguments must be those FROM was fitted with (they are the resumed run's config).
+# The fit arguments must be those FROM was fitted with (they are the resumed run's config); a run fitted
+# before configs/robust.yaml took class weights (2026-12-22) needs --model.class_weighting none.
 # Writes docs/results/robust/NAME/seedSEED/: history.json, wall_time.txt, dev_best_{lowcontrast,normal,random}.json
 # and dev_roundR_lowcontrast.json for the new rounds (which need --dagger.keep_rounds true).
 set -euo pipefail

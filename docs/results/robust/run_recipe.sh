@@ -3,9 +3,10 @@
 # resumable: a finished fit is kept, a cut one continues from last.ckpt, and an evaluation
 # already written is skipped.
 #   bash docs/results/robust/run_recipe.sh NAME SEED [FIT ARGUMENTS ...]
-#   bash docs/results/robust/run_recipe.sh robust-trunks3-half 0    # the recipe as committed
+#   bash docs/results/robust/run_recipe.sh class-weights 0          # the recipe as committed (since 2026-12-22)
 #   bash docs/results/robust/run_recipe.sh collect-decoupled 0 --model.channels "[16, 32, 64, 128]" \
-#       --model.ensemble 1 --model.ensemble_trunks false              # the one-network recipe before 2026-12-20
+#       --model.ensemble 1 --model.ensemble_trunks false --model.class_weighting none
+#                                                      # the one-network recipe before 2026-12-20
 #   bash docs/results/robust/run_recipe.sh netrand 0 --model.augment "[jitter, netrand]"
 # Writes docs/results/robust/NAME/seedSEED/: history.json, dev_{best,last}_{normal,random}.json
 # (development seeds 900000-900019), eval_best_PALETTE.json (test seeds from 1000: 40 on

@@ -7,6 +7,7 @@
 # Writes docs/results/robust/robust-keep-rounds/seedSEED/: run_recipe.sh's files (dev_best_PALETTE.json)
 # and dev_rounds{FIRST}-{LAST}_PALETTE.json, with each evaluation's seconds in wall_time.txt.
 # DEV_PALETTES names the palettes (default: normal random lowcontrast). RUNS, OUT and PY as run_recipe.sh.
+# Its committed seeds 1 and 2 were fitted before configs/robust.yaml took class weights (2026-12-22).
 set -euo pipefail
 PY=${PY:-.venv/bin/python}
 s=$1

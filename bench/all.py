@@ -49,6 +49,7 @@ def main() -> None:
     rows.append(rollouts.idle_row(rollouts.idle_slots()))
     rows += rollouts.start_rows(rollouts.worker_starts())
     rows.append(rollouts.launch_row(rollouts.launch_starts()))
+    rows.append(rollouts.one_env_row(rollouts.one_env_starts()))
     models.quiet()
     variants = models.VARIANTS + (("compile",) if args.compile else ())
     for name, speeds in models.measure_variants(args.repeats, variants).items():

@@ -23,6 +23,9 @@ And the command's start: ``evaluate`` of the expert on two 20-step episodes in t
 whole command timed from outside, through ``cli.main`` as the entry point was (before: the
 forkserver starts when the first worker is asked for, after torch and Lightning are imported)
 and through ``launch`` (now: the forkserver starts first, its imports beside the command's).
+The same command with one env (no worker: the episodes run in the main process), two at once as
+the test suite's two workers run them: with the forkserver started regardless (before) and with
+none (now, since ``launch`` reads ``--num_envs 1``), the seconds until both have ended.
 
     python bench/rollouts.py [--steps 400] [--episodes 4] [--pairs 3]
 """
@@ -161,8 +164,12 @@ def start_rows(figures: list[tuple[dict, dict]]) -> list[tuple[str, str]]:
     ]
 
 
-LAUNCH_ARGS = ["evaluate", "--policy", "expert", "--episodes", "2", "--num_envs", "2", "--max_episode_steps", "20",
-               "--no_progress"]  # fmt: skip
+def evaluate_args(num_envs: int) -> list[str]:
+    """``evaluate`` of the expert on two 20-step episodes in ``num_envs`` env slots."""
+    return ["evaluate", "--policy", "expert", "--episodes", "2", "--num_envs", str(num_envs), "--max_episode_steps",
+            "20", "--no_progress"]  # fmt: skip
+
+
 ENTRY_POINTS = {  # before: the entry point as it was; now: python -m dagger_lightning
     "before": [sys.executable, "-c", "from dagger_lightning.cli import main; main()"],
     "now": [sys.executable, "-m", "dagger_lightning"],
@@ -170,9 +177,38 @@ ENTRY_POINTS = {  # before: the entry point as it was; now: python -m dagger_lig
 
 
 def launch_starts(pairs: int = 3) -> list[tuple[float, float]]:
-    """(before, now) seconds of the whole ``evaluate`` command of ``LAUNCH_ARGS``, ``pairs`` times in turn."""
-    before, now = ([*entry, *LAUNCH_ARGS] for entry in ENTRY_POINTS.values())
+    """(before, now) seconds of the whole ``evaluate`` command in 2 workers, ``pairs`` times in turn."""
+    before, now = ([*entry, *evaluate_args(2)] for entry in ENTRY_POINTS.values())
     return [(_run(before, "command start")[1], _run(now, "command start")[1]) for _ in range(pairs)]
+
+
+ONE_ENV_ENTRY = {  # before: the server started for any fit or evaluate; now: launch, which reads --num_envs 1
+    "before": [sys.executable, "-c", "from dagger_lightning.dagger.server import start_server; start_server(); "
+               "from dagger_lightning.cli import main; main()"],
+    "now": [sys.executable, "-m", "dagger_lightning"],
+}  # fmt: skip
+
+
+def _two_at_once(command: list[str]) -> float:
+    """Seconds until two copies of ``command``, started together, have both ended."""
+    start = time.perf_counter()
+    runs = [subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True) for _ in range(2)]
+    for run in runs:
+        _, err = run.communicate()
+        if run.returncode != 0:
+            raise RuntimeError(f"the one-env command bench failed: {err[-2000:]}")
+    return time.perf_counter() - start
+
+
+def one_env_starts(pairs: int = 3) -> list[tuple[float, float]]:
+    """(before, now) seconds of two one-env ``evaluate`` commands at once, ``pairs`` times in turn."""
+    before, now = ([*entry, *evaluate_args(1)] for entry in ONE_ENV_ENTRY.values())
+    return [(_two_at_once(before), _two_at_once(now)) for _ in range(pairs)]
+
+
+def one_env_row(timings: list[tuple[float, float]]) -> tuple[str, str]:
+    return ("two 1-env `evaluate`s of 2 expert episodes of 20 steps at once, both ended: forkserver started anyway "
+            "(before) / none (now / before)", _before_now(timings, 1, " s"))  # fmt: skip
 
 
 def launch_row(timings: list[tuple[float, float]]) -> tuple[str, str]:
@@ -203,8 +239,9 @@ def main() -> None:
     if args.start_only:  # one worker_starts measurement, in this fresh process
         print(json.dumps(start_once(args.start_only)))
         return
-    if args.launch_only:  # the command-start row alone
+    if args.launch_only:  # the command-start rows alone
         print("{}: {}".format(*launch_row(launch_starts(args.pairs))))
+        print("{}: {}".format(*one_env_row(one_env_starts(args.pairs))))
         return
     labels = [label for label, *_ in SETUPS]
     print(f"steps/s, median of {args.pairs} rounds of the setups in turn; 1 -> 2 envs: median ratio (range)")
@@ -218,6 +255,7 @@ def main() -> None:
     for label, value in start_rows(worker_starts(args.pairs)):
         print(f"{label}: {value}")
     print("{}: {}".format(*launch_row(launch_starts(args.pairs))))
+    print("{}: {}".format(*one_env_row(one_env_starts(args.pairs))))
 
 
 if __name__ == "__main__":

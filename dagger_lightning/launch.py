@@ -3,8 +3,9 @@
 A command that drives episodes in env workers (``fit``, ``evaluate``) starts their forkserver
 (``dagger.server``) before it imports the command itself, so that the server's imports and
 the main process's (torch, Lightning, seconds each) run side by side on the cores instead of
-one after the other. Every other command, and a fit or evaluate that only prints its help or
-config, goes straight to ``cli.main``.
+one after the other. Every other command, a fit or evaluate that only prints its help or
+config, and one that asks for a single env (which runs in the main process, no worker), goes
+straight to ``cli.main``.
 """
 
 from __future__ import annotations
@@ -13,11 +14,46 @@ import sys
 
 WORKER_COMMANDS = ("fit", "evaluate")
 _NO_RUN = ("-h", "--help", "--print_config")
+# Where each command takes its env slots from: fit's flag (or its config files' dagger.num_envs), evaluate's flag.
+_NUM_ENVS_FLAG = {"fit": "--dagger.num_envs", "evaluate": "--num_envs"}
+
+
+def _config_num_envs(path: str):
+    """The ``dagger.num_envs`` a fit config file sets, or None where it sets none or cannot be read
+    (the command reads it again, and says what is wrong with it)."""
+    import yaml
+
+    try:
+        with open(path) as f:
+            dagger = (yaml.safe_load(f) or {}).get("dagger")
+    except (OSError, yaml.YAMLError, AttributeError):
+        return None
+    return dagger.get("num_envs") if isinstance(dagger, dict) else None
+
+
+def _asks_for_one_env(command: str, args: list[str]) -> bool:
+    """Whether ``args`` set the command's env slots to 1, the last setting winning as on the command
+    line (``--config`` files for fit, then the flag itself, in their order)."""
+    value = None
+    for i, arg in enumerate(args):
+        name, eq, inline = arg.partition("=")
+        given = inline if eq else (args[i + 1] if i + 1 < len(args) else None)
+        if name == _NUM_ENVS_FLAG[command]:
+            value = given
+        elif command == "fit" and name == "--config" and given is not None:
+            from_file = _config_num_envs(given)
+            value = value if from_file is None else from_file
+    return str(value).strip() == "1"
 
 
 def drives_workers(argv: list[str]) -> bool:
-    """Whether the command in ``argv`` (without the program's name) will drive env workers."""
-    return bool(argv) and argv[0] in WORKER_COMMANDS and not any(a.split("=")[0] in _NO_RUN for a in argv[1:])
+    """Whether the command in ``argv`` (without the program's name) will drive env workers. A guess
+    from the arguments alone, which only decides when the server starts: where it is wrong, the
+    server starts when the first worker is asked for (its imports then after the command's), or
+    starts and idles."""
+    if not argv or argv[0] not in WORKER_COMMANDS or any(a.split("=")[0] in _NO_RUN for a in argv[1:]):
+        return False
+    return not _asks_for_one_env(argv[0], argv[1:])
 
 
 def main() -> None:

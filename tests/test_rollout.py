@@ -184,7 +184,7 @@ def test_the_forkserver_starts_before_the_main_process_imports_torch_and_forks_t
     assert done.stdout.split("\n")[-2] == "[] True"
 
 
-def test_only_commands_that_drive_workers_start_the_forkserver_early():
+def test_only_commands_that_drive_workers_start_the_forkserver_early(tmp_path):
     from dagger_lightning.launch import drives_workers
 
     assert drives_workers(["fit", "--config", "configs/quickstart.yaml"])
@@ -193,6 +193,17 @@ def test_only_commands_that_drive_workers_start_the_forkserver_early():
     assert not drives_workers(["evaluate", "--help"])
     assert not drives_workers(["report", "runs/quickstart"])
     assert not drives_workers([])
+    # One env runs in the main process: no worker, so no server to start. The last setting wins.
+    one = tmp_path / "one.yaml"
+    one.write_text("dagger:\n  num_envs: 1\n")
+    assert not drives_workers(["fit", "--config", "configs/quickstart.yaml", "--dagger.num_envs", "1"])
+    assert not drives_workers(["fit", "--dagger.num_envs=1", "--config", "configs/quickstart.yaml"])
+    assert not drives_workers(["fit", "--config", "configs/quickstart.yaml", f"--config={one}"])
+    assert drives_workers(["fit", "--config", str(one), "--dagger.num_envs", "2"])
+    assert drives_workers(["fit", "--dagger.num_envs", "1", "--config", str(one), "--dagger.num_envs", "4"])
+    assert not drives_workers(["evaluate", "--ckpt_path", "best.ckpt", "--num_envs", "1"])
+    assert drives_workers(["evaluate", "--ckpt_path", "best.ckpt", "--num_envs", "4"])
+    assert drives_workers(["fit", "--config", str(tmp_path / "missing.yaml")])  # the command says what is wrong
 
 
 def test_a_learner_on_an_accelerator_is_not_shipped_to_env_workers():

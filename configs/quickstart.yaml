@@ -26,6 +26,11 @@
 # validation 74 s for 4 rounds, fit 7.9 min + evaluate 1.0 min, rollouts 181 s against 133 s at 03:33.
 # On a faster hour (2026-12-20 11:11 UTC, `python bench/quickstart.py`, alone on the cores): fit 6.1 min +
 # evaluate 1.0 min = 7.1 min, the same 915.5 +- 34.6 (min 706.0, 38/40, none under 700).
+# Today's code, training seeds 0-4 (2026-12-22 10:25-12:10 UTC, a fast hour, alone on the cores; `CONFIG=configs/
+# quickstart.yaml LAST=0 PALETTES="" bash docs/results/robust/run_recipe.sh quickstart-dev S`): fit + evaluate
+# 7m04s-9m33s, best.ckpt 912.0 / 838.1 / 919.9 / 920.1 / 852.4 on the 40 test seeds, 888.5 +- 39.9, 11 of 200 under
+# 700. With class_weighting: inverse-sqrt: 918.3 +- 2.7, none under 700, but level on 60 development tracks per seed
+# (914.4 against 912.9, 7 under 700 against 5), so not adopted (docs/results/robust.md, fourth session of 2026-12-22).
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

@@ -53,6 +53,9 @@
 # Class weights were chosen on the development seeds (run_recipe.sh class-weights S, 2026-12-22, seeds 0-3): no
 # episode turned round (0 of 240 against 8 of 120), 5 under 800 against 19 of 320, normal +14.6, random +12.7,
 # lowcontrast +31.1 against the same seeds' runs without them, every interval across zero.
+# The pedal head's weights alone (--model.class_weighting inverse-sqrt-pedal, training seeds 1-2, development seeds,
+# 2026-12-22): 2 of 120 episodes missed tiles against 13, but 5 turned round against 0, and lowcontrast fell by 47.9
+# [-120.1, 29.3] (`ablations.py pedal-weights/1,2 class-weights/1,2 --difference --dev`); not adopted.
 # Earlier forms of the recipe and their figures are in docs/results/robust.md, with what did not pay.
 model:
   class_path: dagger_lightning.models.FeedForwardPolicy

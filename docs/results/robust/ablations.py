@@ -151,9 +151,12 @@ if __name__ == "__main__":
     )
     parser.add_argument("--difference", action="store_true", help="with two rows: add the first minus the second")
     parser.add_argument("--dev", action="store_true", help="the development seeds' files (normal, random, lowcontrast)")
+    parser.add_argument("--palettes", nargs="+", help="these palettes' columns instead (--dev --palettes normal green)")
     args = parser.parse_args()
     if args.dev:
         PREFIX, PALETTES = "dev_best_", DEV_PALETTES
+    if args.palettes:
+        PALETTES = tuple(args.palettes)
     if args.difference and len(args.runs) != 2:
         parser.error(f"--difference compares two rows; got {len(args.runs)}: {' '.join(args.runs)}.")
     rows = [row(r) for r in args.runs] + ([difference_row(*args.runs)] if args.difference else [])

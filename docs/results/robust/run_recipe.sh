@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# One training seed of configs/robust.yaml with extra fit arguments, fitted and evaluated;
+# One training seed of configs/robust.yaml (CONFIG names another) with extra fit arguments, fitted and evaluated;
 # resumable: a finished fit is kept, a cut one continues from last.ckpt, and an evaluation
 # already written is skipped.
 #   bash docs/results/robust/run_recipe.sh NAME SEED [FIT ARGUMENTS ...]
@@ -8,6 +8,7 @@
 #       --model.ensemble 1 --model.ensemble_trunks false --model.class_weighting none
 #                                                      # the one-network recipe before 2026-12-20
 #   bash docs/results/robust/run_recipe.sh netrand 0 --model.augment "[jitter, netrand]"
+#   CONFIG=configs/quickstart.yaml bash docs/results/robust/run_recipe.sh quickstart-dev 0   # make run's fit
 # Writes docs/results/robust/NAME/seedSEED/: history.json, dev_{best,last}_{normal,random}.json
 # (development seeds 900000-900019), eval_best_PALETTE.json (test seeds from 1000: 40 on
 # normal, 20 on the others), eval_last_normal.json and wall_time.txt (the fit's seconds, and the test
@@ -30,7 +31,7 @@ if ! grep -q '"finished": true' "$run/history.json" 2>/dev/null; then
   resume=()
   [ -f "$run/checkpoints/last.ckpt" ] && resume=(--ckpt_path last)
   start=$(date +%s)
-  "$PY" -m dagger_lightning fit --config configs/robust.yaml --dagger.seed "$s" "$@" \
+  "$PY" -m dagger_lightning fit --config "${CONFIG:-configs/robust.yaml}" --dagger.seed "$s" "$@" \
     --trainer.default_root_dir "$run" "${resume[@]}"
   echo "fit $* (seed $s): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
 fi
@@ -50,6 +51,6 @@ if [ "${TEST:-1}" != 0 ] && [ ! -f "$out/eval_best_${last:-normal}.json" ]; then
   for p in $palettes; do
     evaluate "$run/checkpoints/best.ckpt" $p 20 1000 "$out/eval_best_$p.json"
   done
-  echo "test evaluation of best.ckpt (normal, $palettes): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
+  echo "test evaluation of best.ckpt (normal${palettes:+, $palettes}): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
 fi
 [ "${LAST:-1}" = 0 ] || evaluate "$run/checkpoints/last.ckpt" normal 40 1000 "$out/eval_last_normal.json"

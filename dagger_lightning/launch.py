@@ -33,14 +33,14 @@ def _config_num_envs(path: str):
 
 def _asks_for_one_env(command: str, args: list[str]) -> bool:
     """Whether ``args`` set the command's env slots to 1, the last setting winning as on the command
-    line (``--config`` files for fit, then the flag itself, in their order)."""
+    line (``--config``/``-c`` files for fit, and the flag itself, in their order)."""
     value = None
     for i, arg in enumerate(args):
         name, eq, inline = arg.partition("=")
         given = inline if eq else (args[i + 1] if i + 1 < len(args) else None)
         if name == _NUM_ENVS_FLAG[command]:
             value = given
-        elif command == "fit" and name == "--config" and given is not None:
+        elif command == "fit" and name in ("-c", "--config") and given is not None:
             from_file = _config_num_envs(given)
             value = value if from_file is None else from_file
     return str(value).strip() == "1"

@@ -199,6 +199,7 @@ def test_only_commands_that_drive_workers_start_the_forkserver_early(tmp_path):
     assert not drives_workers(["fit", "--config", "configs/quickstart.yaml", "--dagger.num_envs", "1"])
     assert not drives_workers(["fit", "--dagger.num_envs=1", "--config", "configs/quickstart.yaml"])
     assert not drives_workers(["fit", "--config", "configs/quickstart.yaml", f"--config={one}"])
+    assert not drives_workers(["fit", "-c", str(one)])
     assert drives_workers(["fit", "--config", str(one), "--dagger.num_envs", "2"])
     assert drives_workers(["fit", "--dagger.num_envs", "1", "--config", str(one), "--dagger.num_envs", "4"])
     assert not drives_workers(["evaluate", "--ckpt_path", "best.ckpt", "--num_envs", "1"])

@@ -29,8 +29,10 @@
 # Today's code, training seeds 0-4 (2026-12-22 10:25-12:10 UTC, a fast hour, alone on the cores; `CONFIG=configs/
 # quickstart.yaml LAST=0 PALETTES="" bash docs/results/robust/run_recipe.sh quickstart-dev S`): fit + evaluate
 # 7m04s-9m33s, best.ckpt 912.0 / 838.1 / 919.9 / 920.1 / 852.4 on the 40 test seeds, 888.5 +- 39.9, 11 of 200 under
-# 700. With class_weighting: inverse-sqrt: 918.3 +- 2.7, none under 700, but level on 60 development tracks per seed
-# (914.4 against 912.9, 7 under 700 against 5), so not adopted (docs/results/robust.md, fourth session of 2026-12-22).
+# 700 (the form before class weights). With class_weighting: inverse-sqrt (this file since then): 918.3 +- 2.7, none
+# under 700 (914.8-921.8 per seed). Chosen on 110 development tracks per seed (900000-900109): 915.4 against 911.6,
+# 9 under 700 against 11; on 60 of them the two had been level (914.4 against 912.9, 7 against 5), so the decision
+# came from the larger set (docs/results/robust.md, fourth session of 2026-12-22).
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).
@@ -44,6 +46,7 @@ model:
     brake: 0.4
     normalize: frame
     augment: [netrand]
+    class_weighting: inverse-sqrt  # rare classes (hard steering, braking, coasting) weighed up: no test episode under 700
 data:
   batch_size: 64
   val_every: 10

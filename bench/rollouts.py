@@ -185,7 +185,7 @@ def launch_starts(pairs: int = 3) -> list[tuple[float, float]]:
 ONE_ENV_ENTRY = {  # before: the server started for any fit or evaluate; now: launch, which reads --num_envs 1
     "before": [sys.executable, "-c", "from dagger_lightning.dagger.server import start_server; start_server(); "
                "from dagger_lightning.cli import main; main()"],
-    "now": [sys.executable, "-m", "dagger_lightning"],
+    "now": ENTRY_POINTS["now"],
 }  # fmt: skip
 
 

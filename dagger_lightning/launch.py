@@ -18,6 +18,14 @@ _NO_RUN = ("-h", "--help", "--print_config")
 _NUM_ENVS_FLAG = {"fit": "--dagger.num_envs", "evaluate": "--num_envs"}
 
 
+def _flags(args: list[str]):
+    """(name, value) of each argument: ``--name=value``, or ``--name`` and the argument after it
+    (None at the end); a value read as a name too is harmless to the checks below."""
+    for i, arg in enumerate(args):
+        name, eq, inline = arg.partition("=")
+        yield name, inline if eq else (args[i + 1] if i + 1 < len(args) else None)
+
+
 def _config_num_envs(path: str):
     """The ``dagger.num_envs`` a fit config file sets, or None where it sets none or cannot be read
     (the command reads it again, and says what is wrong with it)."""
@@ -25,19 +33,19 @@ def _config_num_envs(path: str):
 
     try:
         with open(path) as f:
-            dagger = (yaml.safe_load(f) or {}).get("dagger")
-    except (OSError, yaml.YAMLError, AttributeError):
+            config = yaml.safe_load(f)
+    except (OSError, yaml.YAMLError):
         return None
+    dagger = config.get("dagger") if isinstance(config, dict) else None
     return dagger.get("num_envs") if isinstance(dagger, dict) else None
 
 
 def _asks_for_one_env(command: str, args: list[str]) -> bool:
-    """Whether ``args`` set the command's env slots to 1, the last setting winning as on the command
-    line (``--config``/``-c`` files for fit, and the flag itself, in their order)."""
+    """Whether ``args`` set the command's env slots to 1 (one env runs in the main process:
+    ``rollout.make_vector_env``), the last setting winning as on the command line (``--config``/``-c``
+    files for fit, and the flag itself, in their order)."""
     value = None
-    for i, arg in enumerate(args):
-        name, eq, inline = arg.partition("=")
-        given = inline if eq else (args[i + 1] if i + 1 < len(args) else None)
+    for name, given in _flags(args):
         if name == _NUM_ENVS_FLAG[command]:
             value = given
         elif command == "fit" and name in ("-c", "--config") and given is not None:
@@ -51,7 +59,7 @@ def drives_workers(argv: list[str]) -> bool:
     from the arguments alone, which only decides when the server starts: where it is wrong, the
     server starts when the first worker is asked for (its imports then after the command's), or
     starts and idles."""
-    if not argv or argv[0] not in WORKER_COMMANDS or any(a.split("=")[0] in _NO_RUN for a in argv[1:]):
+    if not argv or argv[0] not in WORKER_COMMANDS or any(name in _NO_RUN for name, _ in _flags(argv[1:])):
         return False
     return not _asks_for_one_env(argv[0], argv[1:])
 

@@ -8,13 +8,19 @@ the summed proportional set size (PSS, so pages the env workers share with each
 other count once) of every process of the run, sampled every 0.1 s, and at that peak
 the main process's share and its env workers'.
 
-    python bench/race.py
+    python bench/race.py [--num_envs N [N ...]] [--pairs K]
+
+With several ``--num_envs`` the races alternate, ``--pairs`` times, and the rows give each
+setting's medians and every race's figures (the same learner per setting: a race is
+deterministic per commit and env count).
 """
 
 from __future__ import annotations
 
+import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -74,23 +80,33 @@ def _run_measured(command: list[str]) -> tuple[float, tuple[int, int]]:
     return time.perf_counter() - start, peak[0]
 
 
-def measure() -> list[tuple[str, str]]:
-    """Rows of (measurement, value) from one race in a temporary folder."""
+def race(num_envs: int | None = None) -> dict:
+    """One race in a temporary folder, with ``num_envs`` env slots in fit and evaluate (None: their defaults):
+    its fit and test seconds, (main, workers) PSS peak, test result and labels."""
+    slots = ([] if num_envs is None else ["--dagger.num_envs", str(num_envs)], [] if num_envs is None else
+             ["--num_envs", str(num_envs)])  # fmt: skip
     with tempfile.TemporaryDirectory() as root:
         fit = [sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/quickstart.yaml", *RACE,
-               "--trainer.default_root_dir", root]  # fmt: skip
+               *slots[0], "--trainer.default_root_dir", root]  # fmt: skip
         fit_s, fit_peak = _run_measured(fit)
         out = Path(root) / "test.json"
         evaluate = [sys.executable, "-m", "dagger_lightning", "evaluate", "--ckpt_path",
                     str(Path(root) / "checkpoints" / "last.ckpt"), "--episodes", str(TEST_EPISODES), "--seed",
-                    str(TEST_SEED), "--no_progress", "--output", str(out)]  # fmt: skip
+                    str(TEST_SEED), "--no_progress", "--output", str(out), *slots[1]]  # fmt: skip
         eval_s, eval_peak = _run_measured(evaluate)
         result = json.loads(out.read_text())
         steps = sum(s["rows"] for s in json.loads((Path(root) / "data" / "manifest-rank00.json").read_text())["shards"])
+    return {"fit_s": fit_s, "eval_s": eval_s, "peak": _peak(fit_peak, eval_peak), "result": result, "labels": steps}
+
+
+def measure(num_envs: int | None = None) -> list[tuple[str, str]]:
+    """Rows of (measurement, value) from one race."""
+    figures = race(num_envs)
+    fit_s, eval_s, result, steps = figures["fit_s"], figures["eval_s"], figures["result"], figures["labels"]
     return [
         ("race (4 rounds x ~2,000 steps, FF) fit + test wall time", f"{fit_s + eval_s:.0f} s (fit {fit_s:.0f} s)"),
         ("race peak memory (summed PSS, every process: main + env workers)",
-         "{:.2f} GB ({:.2f} + {:.2f})".format(*(x / 1e9 for x in _peak(fit_peak, eval_peak)))),
+         "{:.2f} GB ({:.2f} + {:.2f})".format(*(x / 1e9 for x in figures["peak"]))),
         ("race test return (last.ckpt, 5 test seeds)",
          f"{result['mean_return']:.1f} +- {result['std_return']:.1f} (min {result['min_return']:.1f}), "
          f"{steps} labels"),
@@ -103,6 +119,33 @@ def _peak(*peaks: tuple[int, int]) -> tuple[int, int, int]:
     return main + workers, main, workers
 
 
-if __name__ == "__main__":
-    for key, value in measure():
+def compare(settings: list[int], pairs: int) -> list[tuple[str, str]]:
+    """Rows of the races with each of ``settings`` env slots, alternated ``pairs`` times: per setting the
+    median wall time and peak, and every race's (wall seconds, GB, test return)."""
+    runs: dict[int, list[dict]] = {n: [] for n in settings}
+    for _ in range(pairs):
+        for n in settings:
+            runs[n].append(race(n))
+    rows = []
+    for n, figures in runs.items():
+        walls = [f["fit_s"] + f["eval_s"] for f in figures]
+        peaks = [f["peak"][0] / 1e9 for f in figures]
+        each = "; ".join(f"{w:.0f} s, {p:.2f} GB, {f['result']['mean_return']:.1f}" for w, p, f in
+                         zip(walls, peaks, figures))  # fmt: skip
+        rows.append((f"race, {n} env slot(s): median wall / median peak (each race: wall, peak, return)",
+                     f"{statistics.median(walls):.0f} s / {statistics.median(peaks):.2f} GB ({each})"))  # fmt: skip
+    return rows
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--num_envs", type=int, nargs="+", help="env slots of fit and evaluate (default: theirs)")
+    parser.add_argument("--pairs", type=int, default=1, help="rounds of the settings in turn (with --num_envs)")
+    args = parser.parse_args()
+    rows = compare(args.num_envs, args.pairs) if args.num_envs else measure()
+    for key, value in rows:
         print(f"{key:<58}  {value}")
+
+
+if __name__ == "__main__":
+    main()

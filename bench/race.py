@@ -80,28 +80,31 @@ def _run_measured(command: list[str]) -> tuple[float, tuple[int, int]]:
     return time.perf_counter() - start, peak[0]
 
 
+def _slots(flag: str, num_envs: int | None) -> list[str]:
+    """``flag num_envs``, or nothing for the command's default."""
+    return [] if num_envs is None else [flag, str(num_envs)]
+
+
 def race(num_envs: int | None = None) -> dict:
     """One race in a temporary folder, with ``num_envs`` env slots in fit and evaluate (None: their defaults):
     its fit and test seconds, (main, workers) PSS peak, test result and labels."""
-    slots = ([] if num_envs is None else ["--dagger.num_envs", str(num_envs)], [] if num_envs is None else
-             ["--num_envs", str(num_envs)])  # fmt: skip
     with tempfile.TemporaryDirectory() as root:
         fit = [sys.executable, "-m", "dagger_lightning", "fit", "--config", "configs/quickstart.yaml", *RACE,
-               *slots[0], "--trainer.default_root_dir", root]  # fmt: skip
+               *_slots("--dagger.num_envs", num_envs), "--trainer.default_root_dir", root]  # fmt: skip
         fit_s, fit_peak = _run_measured(fit)
         out = Path(root) / "test.json"
         evaluate = [sys.executable, "-m", "dagger_lightning", "evaluate", "--ckpt_path",
                     str(Path(root) / "checkpoints" / "last.ckpt"), "--episodes", str(TEST_EPISODES), "--seed",
-                    str(TEST_SEED), "--no_progress", "--output", str(out), *slots[1]]  # fmt: skip
+                    str(TEST_SEED), "--no_progress", "--output", str(out), *_slots("--num_envs", num_envs)]  # fmt: skip
         eval_s, eval_peak = _run_measured(evaluate)
         result = json.loads(out.read_text())
         steps = sum(s["rows"] for s in json.loads((Path(root) / "data" / "manifest-rank00.json").read_text())["shards"])
     return {"fit_s": fit_s, "eval_s": eval_s, "peak": _peak(fit_peak, eval_peak), "result": result, "labels": steps}
 
 
-def measure(num_envs: int | None = None) -> list[tuple[str, str]]:
-    """Rows of (measurement, value) from one race."""
-    figures = race(num_envs)
+def measure() -> list[tuple[str, str]]:
+    """Rows of (measurement, value) from one race with the commands' default env slots."""
+    figures = race()
     fit_s, eval_s, result, steps = figures["fit_s"], figures["eval_s"], figures["result"], figures["labels"]
     return [
         ("race (4 rounds x ~2,000 steps, FF) fit + test wall time", f"{fit_s + eval_s:.0f} s (fit {fit_s:.0f} s)"),

@@ -46,11 +46,12 @@ fi
 palettes=${PALETTES-random green purple blue color color3}
 last=${palettes##* }
 if [ "${TEST:-1}" != 0 ] && [ ! -f "$out/eval_best_${last:-normal}.json" ]; then  # the test evaluation, timed (a resumed one: its rest)
-  start=$(date +%s)
-  evaluate "$run/checkpoints/best.ckpt" normal 40 1000 "$out/eval_best_normal.json"
-  for p in $palettes; do
-    evaluate "$run/checkpoints/best.ckpt" $p 20 1000 "$out/eval_best_$p.json"
+  start=$(date +%s) driven=()
+  for p in normal $palettes; do
+    [ -f "$out/eval_best_$p.json" ] && continue
+    evaluate "$run/checkpoints/best.ckpt" $p $([ $p = normal ] && echo 40 || echo 20) 1000 "$out/eval_best_$p.json"
+    driven+=("$p")
   done
-  echo "test evaluation of best.ckpt (normal${palettes:+, $palettes}): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
+  echo "test evaluation of best.ckpt (${driven[*]}): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
 fi
 [ "${LAST:-1}" = 0 ] || evaluate "$run/checkpoints/last.ckpt" normal 40 1000 "$out/eval_last_normal.json"

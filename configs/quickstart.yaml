@@ -33,6 +33,10 @@
 # under 700 (914.8-921.8 per seed). Chosen on 110 development tracks per seed (900000-900109): 915.4 against 911.6,
 # 9 under 700 against 11; on 60 of them the two had been level (914.4 against 912.9, 7 against 5), so the decision
 # came from the larger set (docs/results/robust.md, fourth session of 2026-12-22).
+# Those were one float path's draw (two frames per forward pass). Since each frame is forwarded alone (2026-12-22
+# 16:03 UTC on; `... run_recipe.sh quickstart-frame-by-frame S`, fits of 6m28s-7m09s alone on the cores): seeds 0-4
+# 881.4 / 883.7 / 921.7 / 919.7 / 916.1, 904.5 +- 20.2, 6 of 200 under 700 (seeds 0 and 1: 3 each), so the targets
+# hold on seeds 2-4 (docs/results/robust.md, "Session of 2026-12-22 16:03 UTC").
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

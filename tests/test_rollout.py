@@ -12,6 +12,7 @@ from gymnasium.vector import AutoresetMode, SyncVectorEnv
 
 from dagger_lightning.actions import ActionSet
 from dagger_lightning.dagger.rollout import make_vector_env, rollout
+from dagger_lightning.models import AttentionPolicy, FeedForwardPolicy
 
 
 class ThreadRecordingPolicy:
@@ -25,6 +26,17 @@ class ThreadRecordingPolicy:
     def act(self, obs):
         self.threads.append(torch.get_num_threads())
         return np.tile(np.array([0.0, 0.5, 0.0], dtype=np.float32), (len(obs), 1))
+
+
+class LogitBitsPolicy(AttentionPolicy):
+    """A CNN with attention that steers by the low bits of its logits' sum, at half gas: any change
+    in a forward pass's last bits changes the drive."""
+
+    def _actions(self, logits):
+        bits = torch.frac(logits[0].double().sum(dim=1).abs() * 1e7).numpy()
+        actions = np.zeros((len(bits), 3), dtype=np.float32)
+        actions[:, 0], actions[:, 1] = bits * 2 - 1, 0.5
+        return actions
 
 
 class FailingPolicy(ThreadRecordingPolicy):
@@ -81,6 +93,50 @@ def test_every_vector_env_and_split_over_workers_gives_the_same_episodes():
     assert all(outcome == outcomes[0] for outcome in outcomes)
     assert {o[1] for o in outcomes[0][:5]} == {"normal", "random"}
     assert 0 < sum(o[4] for o in outcomes[0][:5]) < 5 * 25  # the learner drove some steps, the expert others
+
+
+def test_a_cnn_learner_drives_the_same_episodes_for_any_env_count_and_split():
+    # Batched, the attention CNN's forward pass gave other last bits for a frame beside another, in
+    # another row, or on 2 threads, and 4 of these 5 setups drove other episodes (2026-12-22).
+    torch.manual_seed(0)
+    policy = LogitBitsPolicy(input_size=48, normalize="frame")
+    outcomes = []
+    setups = ({"num_envs": 1}, {"num_envs": 3, "asynchronous": False}, {"num_envs": 2}, {"num_envs": 4},
+              {"num_envs": 3, "workers": 3})  # fmt: skip
+    for setup in setups:
+        envs = make_vector_env(palette="normal", max_episode_steps=30, **setup)
+        records = {}
+        try:
+            results = rollout(envs, [11, 12, 13], policy=policy, beta=0.0, keep_frames=True,
+                              on_episode=lambda i, r, out=records: out.__setitem__(i, r.record))  # fmt: skip
+        finally:
+            envs.close()
+        expert = [records[i].expert_actions.tolist() for i in range(3)]
+        outcomes.append([(r.episode_return, r.length, r.learner_steps) for r in results] + [expert])
+    assert all(outcome == outcomes[0] for outcome in outcomes)
+    assert [o[2] for o in outcomes[0][:3]] == [30, 30, 30]  # the learner drove every step
+
+
+def test_a_frames_logits_do_not_depend_on_the_frames_beside_it():
+    torch.manual_seed(0)
+    frames = np.random.default_rng(0).integers(0, 256, (3, 96, 96, 3), dtype=np.uint8)
+    for policy in (FeedForwardPolicy(input_size=48, normalize="frame"), AttentionPolicy(input_size=48)):
+        alone = policy.log_probabilities(frames[:1])
+        for batch, row in ((frames[:2], 0), (frames[[2, 0]], 1), (frames[[1, 2, 0]], 2)):
+            beside = policy.log_probabilities(batch)
+            assert all(torch.equal(a[0], b[row]) for a, b in zip(alone, beside, strict=True))
+
+
+def test_a_learner_in_this_process_drives_on_one_thread():
+    policy = ThreadRecordingPolicy()
+    before = torch.get_num_threads()
+    envs = make_vector_env(1, "normal", 10)
+    try:
+        rollout(envs, [3], policy=policy, beta=0.0)
+    finally:
+        envs.close()
+    assert set(policy.threads) == {1}  # as in every env worker
+    assert torch.get_num_threads() == before
 
 
 def test_the_first_episodes_are_dealt_round_the_workers_a_slot_at_a_time():

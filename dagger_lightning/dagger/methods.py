@@ -111,7 +111,19 @@ class BetaMixing(Rule):
 
 
 def act(policy, obs: np.ndarray, episodes: Sequence[Any]) -> np.ndarray:
-    """The policy's actions; a non-stationary one (``act_at``) is told each slot's step."""
+    """The policy's actions; a non-stationary one (``act_at``) is told each slot's step. An idle
+    slot (no episode) is not forwarded: the expert's action stands there, and the learner forwards
+    each frame alone (``models.base.frame_by_frame``), so the others' actions do not change."""
+    live = np.array([e is not None for e in episodes], dtype=bool)
+    if live.all():
+        return _act(policy, obs, episodes)
+    actions = np.zeros((len(obs), 3), dtype=np.float32)
+    if live.any():
+        actions[live] = _act(policy, obs[live], [e for e in episodes if e is not None])
+    return actions
+
+
+def _act(policy, obs: np.ndarray, episodes: Sequence[Any]) -> np.ndarray:
     if hasattr(policy, "act_at"):
         return policy.act_at(obs, _steps(episodes))
     return policy.act(obs)

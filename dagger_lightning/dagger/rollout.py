@@ -231,7 +231,7 @@ def make_vector_env(
     ``inference`` says where the learner's forward pass runs beside worker processes:
     ``workers`` (the default: ``EpisodeWorkers``; the envs are spread over ``workers``
     processes, by default one per available core, as evenly as the count allows, and each
-    drives whole episodes with its own copy of the learner, batched over its envs) or
+    drives whole episodes with its own copy of the learner, each frame forwarded alone) or
     ``main`` (this process, batched over every worker's frames: the choice for a learner on an
     accelerator). With ``main`` each env has a worker of its own, and the workers come in
     ``groups`` vector envs (``EnvGroups``) that rollouts step in turn; 1 gives one vector env
@@ -251,7 +251,7 @@ def make_vector_env(
     if inference == "workers":
         processes = workers or min(num_envs, available_cores())
         sizes = [len(part) for part in np.array_split(np.arange(num_envs), processes)]
-        return EpisodeWorkers(sizes, make, threads=max(1, available_cores() // processes))
+        return EpisodeWorkers(sizes, make, threads=1)  # as this process's own envs (_inference_threads)
     fns = [make] * num_envs
     sizes = [len(part) for part in np.array_split(np.arange(num_envs), min(groups, num_envs))]
     vectors = [AsyncVectorEnv(fns[:size], autoreset_mode=AutoresetMode.DISABLED, context="spawn") for size in sizes]
@@ -265,9 +265,10 @@ def available_cores() -> int:
     return os.cpu_count() or 1
 
 
-# Env slots per core when num_envs is not given: a worker's forward pass over two envs costs
-# little more than over one, so two envs per worker drive 1.2-1.7x the steps of one
-# (bench/rollouts.py, 2026-12-19, 2 cores).
+# Env slots per core when num_envs is not given. With a batched forward pass two envs per
+# worker drove 1.2-1.7x the steps of one (bench/rollouts.py, 2026-12-19, 2 cores); since each
+# frame is forwarded alone (models.base.frame_by_frame) they still drive a little more
+# (FF 553-602 against 510-597 steps/s, 2026-12-22; docs/design.md, "The loop").
 ENVS_PER_CORE = 2
 
 
@@ -278,20 +279,24 @@ def default_num_envs(num_envs: int | None) -> int:
 
 @contextmanager
 def _inference_threads(envs: gym.vector.VectorEnv, policy: Policy | None):
-    """Leave a core to each env worker while the learner's forward pass runs here.
+    """The torch threads of the learner's forward pass while it runs in this process; restored after.
 
-    torch's intra-op pool takes every core by default; beside ``num_envs`` busy
-    worker processes that oversubscribes them (2 cores, 2 workers, feed-forward
-    policy: 206 steps/s with 2 threads, 256 with 1). The count is restored after.
+    Beside worker processes (``inference="main"``), a core is left to each: torch's intra-op pool
+    takes every core by default, and beside ``num_envs`` busy workers that oversubscribes them
+    (2 cores, 2 workers, feed-forward policy: 206 steps/s with 2 threads, 256 with 1). With the
+    envs in this process, one thread, as in every env worker (``make_vector_env``): the attention
+    CNNs' logits moved with the thread count, and with one thread everywhere (and each frame
+    forwarded alone, ``models.base.frame_by_frame``) a rollout drives the same episodes whatever
+    its env count and split.
     """
-    if policy is None or not isinstance(envs, (AsyncVectorEnv, EnvGroups)):
+    if policy is None or isinstance(envs, EpisodeWorkers):
         yield
         return
     import torch  # only the learner's process gets here, and it has torch already
 
-    cores = available_cores()
     before = torch.get_num_threads()
-    torch.set_num_threads(max(1, cores - envs.num_envs))
+    on_workers = isinstance(envs, (AsyncVectorEnv, EnvGroups))
+    torch.set_num_threads(max(1, available_cores() - envs.num_envs) if on_workers else 1)
     try:
         yield
     finally:

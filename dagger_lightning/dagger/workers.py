@@ -10,7 +10,7 @@ Here each worker holds its own copy of the round's rule, the learner inside it,
 shipped once per rollout, and runs ``rollout`` on its own envs in its own process;
 the main process hands out seeds and commits the episodes as they come back.
 Nothing crosses a pipe per step, so the rollout scales with the workers until the
-cores run out. Each worker's torch gets ``cores // workers`` threads.
+cores run out. Each worker's torch gets one thread (``make_vector_env``).
 
 Workers are forked from a forkserver that has imported ``preload`` (torch, Lightning, the
 learners, the env and the renderer's kernels), so the workers share those pages instead of
@@ -18,9 +18,9 @@ each importing them again (the server imports once, before its first fork; each 
 takes milliseconds; ``fit`` and ``evaluate`` start it before they import torch, ``launch``);
 where the platform has no forkserver they are spawned (``server.worker_context``).
 
-An episode's draws come from its own seed (``rollout``), so it is the same
-wherever it runs, up to the float order of a forward pass over the frames beside
-it in its worker. A policy on an accelerator stays in the main process
+An episode's draws come from its own seed (``rollout``), and the learner forwards
+each frame alone on one thread (``models.base.frame_by_frame``), so an episode is the
+same wherever it runs and whatever episodes share its worker. A policy on an accelerator stays in the main process
 (``EnvGroups``): the workers would each need a device context of their own.
 """
 

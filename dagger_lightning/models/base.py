@@ -66,6 +66,29 @@ _FUSED_ADAM_DEVICES = ("cpu", "cuda")
 _TEST_DRAW = RandomConvolution(p=1.0)
 
 
+def frame_by_frame(fn, frames: torch.Tensor):
+    """``fn(frames)`` (a tensor, or lists of them, each ``[B, ...]``) with each frame run alone on the
+    CPU; at once on an accelerator.
+
+    A CPU forward pass over several frames gives each one other last bits than a pass over it
+    alone (~4e-8 in the logits; the attention CNNs' features move with the frame's row in the
+    batch), enough to flip an argmax near a tie and change the drive. The episodes a rollout
+    drives, and an evaluation's returns, would then depend on which episodes shared a worker
+    with which: on the env count, and on which worker asked for the next seed first. Alone,
+    a frame's action is the same whatever runs beside it (docs/design.md, "The loop").
+    """
+    if frames.device.type != "cpu" or len(frames) <= 1:
+        return fn(frames)
+    outputs = [fn(frames[i : i + 1]) for i in range(len(frames))]
+
+    def joined(parts):
+        if isinstance(parts[0], torch.Tensor):
+            return torch.cat(parts)
+        return [joined(list(group)) for group in zip(*parts, strict=True)]
+
+    return joined(outputs)
+
+
 @contextmanager
 def evaluating(module: torch.nn.Module):
     """Eval mode inside the block, the module's mode restored after.
@@ -420,7 +443,7 @@ class PolicyModule(L.LightningModule):
         """Per action head, what ``act`` decodes for env-native frames: the logits, or with
         ``test_draws`` the mean log-probabilities over netrand's draws."""
         frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-        return self._drawn_logits(frames, self.test_draws) if self.test_draws else self(frames)
+        return self._drawn_logits(frames, self.test_draws) if self.test_draws else frame_by_frame(self, frames)
 
     def _drawn_logits(self, frames: torch.Tensor, draws: int) -> list[torch.Tensor]:
         """Per action head, the mean log-probabilities over ``draws`` random convolutions of
@@ -457,7 +480,7 @@ class PolicyModule(L.LightningModule):
         if self.ensemble_size < 2:
             raise ValueError("act_with_doubt needs an ensemble; build the policy with ensemble >= 2.")
         with evaluating(self):
-            members = self.member_logits(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))
+            members = frame_by_frame(self.member_logits, torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))
         expected = torch.stack([m[0].softmax(dim=1) @ self.steering_values for m in members])  # [heads, B]
         doubt = expected.std(dim=0, unbiased=False).cpu().numpy()
         return self._actions(_ensemble_mean(members)), doubt

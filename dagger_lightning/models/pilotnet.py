@@ -13,7 +13,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from dagger_lightning.models.base import FRAME_SIZE, PolicyModule, evaluating
+from dagger_lightning.models.base import FRAME_SIZE, PolicyModule, evaluating, frame_by_frame
 from dagger_lightning.models.components.trunks import PilotNetTrunk
 
 
@@ -71,7 +71,7 @@ class PilotNetPolicy(PolicyModule):
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         with evaluating(self):
-            out = self(torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))[0].cpu().numpy()
+            out = frame_by_frame(self, torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))[0].cpu().numpy()
         actions = np.zeros((len(out), 3), dtype=np.float32)
         actions[:, : out.shape[1]] = out
         return actions

@@ -1,13 +1,13 @@
 """Rollout steps/s with each architecture's (untrained) policy acting: one env in this
 process; two and four envs in env workers (one per core, ``EpisodeWorkers``, the default)
-that each drive whole episodes with their own copy of the learner, batched over the
-worker's envs; and, as before, two workers stepped in turn while the learner runs
-batched in the main process (``inference="main"``, ``EnvGroups``).
+that each drive whole episodes with their own copy of the learner, each frame forwarded
+alone (``models.base.frame_by_frame``); and, as before, two workers stepped in turn while
+the learner runs batched in the main process (``inference="main"``, ``EnvGroups``).
 
 The learner acts every step (beta = 0); the expert labels every state. torch's threads
-are what ``fit`` and ``evaluate`` give the policy: every core at num_envs 1, ``cores //
-workers`` in each env worker, and in the main-process setup the cores the workers leave. Episodes are capped so each
-measurement is short.
+are what ``fit`` and ``evaluate`` give the policy: one at num_envs 1 and in each env
+worker, and in the main-process setup the cores the workers leave. Episodes are capped so
+each measurement is short.
 
 Then the idle slots: 3 expert-driven episodes in a vector env of 2 slots in this process,
 as a round's tail leaves slots without an episode. Before, such a slot was stepped on (the

@@ -79,14 +79,14 @@ def frame_by_frame(fn, frames: torch.Tensor):
     """
     if frames.device.type != "cpu" or len(frames) <= 1:
         return fn(frames)
-    outputs = [fn(frames[i : i + 1]) for i in range(len(frames))]
+    return _joined([fn(frames[i : i + 1]) for i in range(len(frames))])
 
-    def joined(parts):
-        if isinstance(parts[0], torch.Tensor):
-            return torch.cat(parts)
-        return [joined(list(group)) for group in zip(*parts, strict=True)]
 
-    return joined(outputs)
+def _joined(parts: list):
+    """Per-frame outputs (tensors, or equally nested lists of them) joined along the batch."""
+    if isinstance(parts[0], torch.Tensor):
+        return torch.cat(parts)
+    return [_joined(list(group)) for group in zip(*parts, strict=True)]
 
 
 @contextmanager
@@ -442,8 +442,13 @@ class PolicyModule(L.LightningModule):
     def _decoded(self, obs: np.ndarray) -> list[torch.Tensor]:
         """Per action head, what ``act`` decodes for env-native frames: the logits, or with
         ``test_draws`` the mean log-probabilities over netrand's draws."""
-        frames = torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
-        return self._drawn_logits(frames, self.test_draws) if self.test_draws else frame_by_frame(self, frames)
+        if self.test_draws:
+            return self._drawn_logits(self.env_frames(obs), self.test_draws)
+        return frame_by_frame(self, self.env_frames(obs))
+
+    def env_frames(self, obs: np.ndarray) -> torch.Tensor:
+        """Env-native frames (uint8 ``[B, 96, 96, 3]``, numpy) as a tensor on the policy's device."""
+        return torch.from_numpy(np.ascontiguousarray(obs)).to(self.device)
 
     def _drawn_logits(self, frames: torch.Tensor, draws: int) -> list[torch.Tensor]:
         """Per action head, the mean log-probabilities over ``draws`` random convolutions of
@@ -480,7 +485,7 @@ class PolicyModule(L.LightningModule):
         if self.ensemble_size < 2:
             raise ValueError("act_with_doubt needs an ensemble; build the policy with ensemble >= 2.")
         with evaluating(self):
-            members = frame_by_frame(self.member_logits, torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))
+            members = frame_by_frame(self.member_logits, self.env_frames(obs))
         expected = torch.stack([m[0].softmax(dim=1) @ self.steering_values for m in members])  # [heads, B]
         doubt = expected.std(dim=0, unbiased=False).cpu().numpy()
         return self._actions(_ensemble_mean(members)), doubt

@@ -71,7 +71,7 @@ class PilotNetPolicy(PolicyModule):
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:
         with evaluating(self):
-            out = frame_by_frame(self, torch.from_numpy(np.ascontiguousarray(obs)).to(self.device))[0].cpu().numpy()
+            out = frame_by_frame(self, self.env_frames(obs))[0].cpu().numpy()
         actions = np.zeros((len(out), 3), dtype=np.float32)
         actions[:, : out.shape[1]] = out
         return actions

@@ -22,6 +22,7 @@ from pathlib import Path
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningCLI
 from lightning.pytorch.plugins.io import TorchCheckpointIO
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from dagger_lightning.checkpoint_io import AtomicCheckpointIO
 from dagger_lightning.dagger.callback import DAggerCallback
@@ -198,6 +199,12 @@ def main(argv: list[str] | None = None) -> None:
         if from_command_line:  # LightningCLI reads sys.argv itself and warns when also given args
             sys.argv[1:] = argv
         _run_lightning_cli(None if from_command_line else argv)
+    except SIGTERMException:  # Lightning stops at the next batch and exits 0 unless told otherwise
+        print(
+            "error: stopped by SIGTERM; what was saved is kept: resume with --ckpt_path last.",
+            file=sys.stderr,
+        )
+        sys.exit(128 + signal.SIGTERM)
     except (ValueError, TypeError, FileNotFoundError, NotADirectoryError, RuntimeError, FloatingPointError) as error:
         # Errors a user causes (a bad value, a missing file, damaged data) end in one
         # sentence; DAGGER_DEBUG=1 shows the traceback.

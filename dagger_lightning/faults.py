@@ -4,7 +4,8 @@ Crash safety is a claim about every moment of a run, so the tests kill real
 ``fit`` subprocesses at the moments that matter (half-way through a shard
 write, between episodes of a rollout, mid-epoch) instead of hoping a timer lands
 there. Set ``DAGGER_LIGHTNING_CRASH_AT=name:N`` and the process kills itself
-with SIGKILL the N-th time it passes ``crash_point(name)`` (N defaults to 1).
+with SIGKILL the N-th time it passes ``crash_point(name)`` (N defaults to 1);
+``DAGGER_LIGHTNING_CRASH_SIGNAL=SIGTERM`` sends that signal instead (a scheduler's stop).
 Unset, a crash point costs one dictionary look-up.
 
 ``DAGGER_LIGHTNING_DISK_FULL_AT=file-write:N`` makes the N-th file write fail as
@@ -19,6 +20,7 @@ import os
 import signal
 
 ENV_VAR = "DAGGER_LIGHTNING_CRASH_AT"
+SIGNAL_VAR = "DAGGER_LIGHTNING_CRASH_SIGNAL"
 DISK_FULL_VAR = "DAGGER_LIGHTNING_DISK_FULL_AT"
 POINTS = (
     "file-write",  # a data or checkpoint file is written but not yet renamed into place
@@ -45,6 +47,6 @@ def crash_point(name: str) -> None:
     """SIGKILL this process if ``DAGGER_LIGHTNING_CRASH_AT`` names this point and hit count;
     raise ENOSPC if ``DAGGER_LIGHTNING_DISK_FULL_AT`` does."""
     if _reached(ENV_VAR, name):
-        os.kill(os.getpid(), signal.SIGKILL)
+        os.kill(os.getpid(), signal.Signals[os.environ.get(SIGNAL_VAR, "SIGKILL")])
     if name == "file-write" and _reached(DISK_FULL_VAR, name):
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))

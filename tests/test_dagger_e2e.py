@@ -198,6 +198,20 @@ def test_sigkill_anywhere_then_resume_gives_the_uninterrupted_run(run, tmp_path)
     assert all(torch.equal(weights[k], ref_weights[k]) for k in weights)
 
 
+def test_sigterm_stops_with_a_failing_exit_and_the_resumed_run_is_the_uninterrupted_one(run, tmp_path):
+    # A scheduler's stop (SIGTERM) mid-epoch: Lightning finishes the batch and returns; the command
+    # must not exit 0 as if the run were done, and what it saved must resume as a kill's does.
+    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(tmp_path),
+           *NO_WANDB, "--dagger.keep_rounds", "true"]  # fmt: skip
+    env = {**os.environ, "DAGGER_LIGHTNING_CRASH_AT": "train-batch:6", "DAGGER_LIGHTNING_CRASH_SIGNAL": "SIGTERM"}
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    assert done.returncode == 128 + signal.SIGTERM, done.stderr[-2000:]
+    assert "stopped by SIGTERM" in done.stderr and "--ckpt_path last" in done.stderr
+    assert not json.loads((tmp_path / "history.json").read_text())["finished"]
+    fit(tmp_path, "--dagger.keep_rounds", "true", "--ckpt_path", "last")
+    _same_run(tmp_path, run)
+
+
 def test_same_seed_gives_the_same_run(run, tmp_path):
     # Killed while writing its first checkpoint (round 0's resume point): nothing half-written is left
     # under the checkpoint's name, no data was committed, and a fresh start then runs as usual.
@@ -270,6 +284,17 @@ def test_two_epoch_rounds_resume_mid_round_and_at_the_resume_point(run_two_epoch
         "r000-k00-e0000", "r000-k00-e0001"]  # fmt: skip
     fit(tmp_path, *TWO_EPOCHS, "--ckpt_path", "last")
     _same_run(tmp_path, run_two_epochs)
+
+
+def test_killed_while_collecting_then_resumed_trains_each_later_round_on_its_own_aggregate(tmp_path):
+    # Three rounds of two epochs: killed during round 1's collection, the resumed run must still train
+    # round 2's first epoch on D_2 (the loaders' rebuild once followed the resume, a round late).
+    three = [*TWO_EPOCHS, "--dagger.rounds", "3"]
+    fit(tmp_path / "reference", *three)
+    assert _killed_fit(tmp_path / "run", "episode-committed:3", *three) == [
+        "r000-k00-e0000", "r000-k00-e0001", "r001-k00-e0000"]  # fmt: skip
+    fit(tmp_path / "run", *three, "--ckpt_path", "last")
+    _same_run(tmp_path / "run", tmp_path / "reference")
 
 
 def test_reinit_each_round_rolls_out_the_trained_policy(tmp_path):

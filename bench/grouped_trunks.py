@@ -1,15 +1,14 @@
-"""What three half-width trunks would cost as one grouped convolution, at batch 1 on one thread.
+"""What an ensemble's trunks cost a rollout frame as one grouped stack, at batch 1 on one thread.
 
-The quickstart's three-network candidate (``--model.ensemble 3 --model.ensemble_trunks true
---model.channels "[8, 16, 32, 64]"``) forwards each rollout frame alone through three trunks in
-turn, and each small convolution's call overhead dominates at batch 1 (docs/results/robust.md,
-"Session of 2026-12-22 16:03 UTC": its fits took 1.46x the one network's). Here the same three
-trunks, in eval mode, are rebuilt as one stack of convolutions: the first layer's three weights
-stacked on its output channels (the frame is shared), the later ones with ``groups=3``, each
-batch norm folded into its convolution. The script checks that the grouped stack gives the
-three trunks' features, then times a frame through the full-width trunk, the three half-width
-trunks in turn, and the grouped stack, alternated. Not part of ``make bench``: the grouped form
-is not in the package yet; this is the figure that says whether to build it.
+``--model.ensemble 3 --model.ensemble_trunks true --model.channels "[8, 16, 32, 64]"`` (the robust
+recipe's learner; the quickstart's three-network candidate) has three whole trunks. Forwarded
+in turn, each small convolution's call overhead dominates at batch 1. In eval mode the policy
+now forwards them as one stack (``components.trunks.grouped_trunks``: the first layer's three
+weights stacked on its output channels, the later ones with ``groups=3``, each batch norm
+folded into its convolution). This script checks that the stack gives the three trunks'
+features, then times, alternated: a frame through the trunks (the one full-width trunk, the
+three half-width ones in turn, the grouped stack), and a whole ``act`` (frame in, action out)
+of the one-network policy, the three-network policy in turn, and the same grouped.
 
     python bench/grouped_trunks.py [--repeats 7]
 """
@@ -20,88 +19,89 @@ import argparse
 import statistics
 import time
 
+import numpy as np
 import torch
 from torch import nn
 
-from dagger_lightning.models.components.trunks import CHANNELS, ConvTrunk
+from dagger_lightning.models import FeedForwardPolicy
+from dagger_lightning.models.components.trunks import CHANNELS, ConvTrunk, grouped_trunks
 
-HALF = tuple(c // 2 for c in CHANNELS)
+HALF = [c // 2 for c in CHANNELS]
 MEMBERS = 3
 
 
-def _folded(block: nn.Sequential) -> tuple[torch.Tensor, torch.Tensor]:
-    """A ConvBlock's convolution with its eval-mode batch norm folded in: (weight, bias)."""
-    conv, norm = block[0], block[1]
-    scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
-    return conv.weight * scale[:, None, None, None], norm.bias - norm.running_mean * scale
-
-
-def grouped(trunks: list[ConvTrunk]) -> nn.Sequential:
-    """The trunks as one stack: the first convolution shared by input, the rest grouped per trunk."""
-    layers: list[nn.Module] = []
-    for depth, blocks in enumerate(zip(*trunks, strict=True)):
-        weights, biases = zip(*(_folded(block) for block in blocks), strict=True)
-        first = blocks[0][0]
-        groups = 1 if depth == 0 else len(trunks)
-        conv = nn.Conv2d(
-            first.in_channels * groups,
-            first.out_channels * len(trunks),
-            first.kernel_size,
-            first.stride,
-            first.padding,
-            groups=groups,
-        )
-        conv.weight.data, conv.bias.data = torch.cat(weights), torch.cat(biases)
-        layers += [conv, nn.ReLU()]
-    return nn.Sequential(*layers).eval()
-
-
-def _features(stack: nn.Sequential, x: torch.Tensor) -> torch.Tensor:
-    """The grouped stack's output as the trunks' flat features, side by side."""
-    return torch.cat([torch.flatten(part, 1) for part in stack(x).chunk(MEMBERS, dim=1)], dim=1)
-
-
-def _trained_like(trunk: ConvTrunk) -> ConvTrunk:
+def _trained_like(module: nn.Module) -> nn.Module:
     """Batch-norm statistics and affine terms away from the identity, as training leaves them."""
-    for module in trunk.modules():
-        if isinstance(module, nn.BatchNorm2d):
-            module.running_mean.uniform_(-0.1, 0.1)
-            module.running_var.uniform_(0.5, 1.5)
-            module.weight.data.uniform_(0.5, 1.5)
-            module.bias.data.uniform_(-0.1, 0.1)
-    return trunk.eval()
+    for m in module.modules():
+        if isinstance(m, nn.BatchNorm2d):
+            m.running_mean.uniform_(-0.1, 0.1)
+            m.running_var.uniform_(0.5, 1.5)
+            m.weight.data.uniform_(0.5, 1.5)
+            m.bias.data.uniform_(-0.1, 0.1)
+    return module.eval()
+
+
+class _InTurn(FeedForwardPolicy):
+    """The three-network policy as it ran before the grouped stack: its trunks in turn."""
+
+    def _grouped_stack(self, trunks):
+        return None
+
+
+def _timed(setups: dict, repeats: int, calls: int = 300) -> dict[str, list[float]]:
+    times: dict[str, list[float]] = {name: [] for name in setups}
+    for _ in range(repeats):
+        for name, forward in setups.items():
+            for _ in range(30):
+                forward()
+            start = time.perf_counter()
+            for _ in range(calls):
+                forward()
+            times[name].append((time.perf_counter() - start) / calls * 1e6)
+    return times
+
+
+def _print(title: str, times: dict[str, list[float]], repeats: int) -> None:
+    print(f"{title}, us per frame at batch 1, one thread, median of {repeats} rounds (range):")
+    for name, values in times.items():
+        print(f"  {name:<44} {statistics.median(values):6.0f} ({min(values):.0f}-{max(values):.0f})")
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    parser.add_argument("--repeats", type=int, default=7, help="rounds of the three setups, in turn")
+    parser.add_argument("--repeats", type=int, default=7, help="rounds of the setups, in turn")
     args = parser.parse_args()
     torch.set_num_threads(1)  # as every rollout forward pass runs (models.base.frame_by_frame)
     torch.manual_seed(0)
     full = _trained_like(ConvTrunk(CHANNELS))
     halves = [_trained_like(ConvTrunk(HALF)) for _ in range(MEMBERS)]
-    stack = grouped(halves)
+    stack = grouped_trunks(halves)
     x = torch.randn(1, 3, 48, 48)
-    setups = {
-        f"one trunk {list(CHANNELS)}": lambda: full(x),
-        f"{MEMBERS} trunks {list(HALF)}, in turn": lambda: [trunk(x) for trunk in halves],
-        f"{MEMBERS} trunks {list(HALF)}, grouped": lambda: stack(x),
+    policies = {
+        f"one network {list(CHANNELS)}": _trained_like(FeedForwardPolicy(normalize="frame")),
+        f"{MEMBERS} networks {HALF}, in turn": _trained_like(
+            _InTurn(normalize="frame", ensemble=MEMBERS, ensemble_trunks=True, channels=HALF)
+        ),
     }
-    times: dict[str, list[float]] = {name: [] for name in setups}
+    grouped_policy = FeedForwardPolicy(normalize="frame", ensemble=MEMBERS, ensemble_trunks=True, channels=HALF)
+    grouped_policy.load_state_dict(policies[f"{MEMBERS} networks {HALF}, in turn"].state_dict())
+    policies[f"{MEMBERS} networks {HALF}, grouped"] = grouped_policy.eval()
+    obs = np.random.default_rng(0).integers(0, 255, (1, 96, 96, 3), dtype=np.uint8)
     with torch.no_grad():
-        gap = (_features(stack, x) - torch.cat([trunk(x) for trunk in halves], dim=1)).abs().max().item()
+        features = torch.cat([torch.flatten(part, 1) for part in stack(x).chunk(MEMBERS, dim=1)], dim=1)
+        gap = (features - torch.cat([trunk(x) for trunk in halves], dim=1)).abs().max().item()
         print(f"grouped against the trunks in turn: features differ by at most {gap:.1e}")
-        for _ in range(args.repeats):
-            for name, forward in setups.items():
-                for _ in range(50):
-                    forward()
-                start = time.perf_counter()
-                for _ in range(500):
-                    forward()
-                times[name].append((time.perf_counter() - start) / 500 * 1e6)
-    print(f"us per frame at batch 1, one thread, median of {args.repeats} rounds (range):")
-    for name, values in times.items():
-        print(f"  {name:<34} {statistics.median(values):6.0f} ({min(values):.0f}-{max(values):.0f})")
+        trunk_times = _timed(
+            {
+                f"one trunk {list(CHANNELS)}": lambda: full(x),
+                f"{MEMBERS} trunks {HALF}, in turn": lambda: [trunk(x) for trunk in halves],
+                f"{MEMBERS} trunks {HALF}, grouped": lambda: stack(x),
+            },
+            args.repeats,
+        )
+    _print("trunks alone", trunk_times, args.repeats)
+    act_times = _timed({name: (lambda p=p: p.act(obs)) for name, p in policies.items()}, args.repeats)
+    _print("a policy's act (frame in, action out)", act_times, args.repeats)
 
 
 if __name__ == "__main__":

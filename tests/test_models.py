@@ -535,3 +535,42 @@ def test_ensemble_trunks_are_whole_networks_each_drawn_and_trained_on_their_own(
 def test_ensemble_trunks_need_an_ensemble():
     with pytest.raises(ValueError, match="ensemble_trunks needs an ensemble of at least 2 members .*got 1"):
         ARCHITECTURES["feedforward"](ensemble_trunks=True)
+
+
+def test_ensemble_conv_trunks_forward_as_one_grouped_stack_in_eval_mode_and_follow_their_weights():
+    torch.manual_seed(0)
+    policy = ARCHITECTURES["feedforward"](ensemble=3, ensemble_trunks=True, channels=[8, 16, 32, 64])
+    trunks = [policy.trunk, *policy.ensemble_trunks]
+    optimiser = policy.configure_optimizers()
+    frames = _frames(4)
+
+    def in_turn():
+        return [torch.flatten(t(policy.preprocess(frames)), 1) for t in trunks]
+
+    def grouped():
+        return policy._member_features(policy.preprocess(frames))
+
+    for step in range(2):  # the stack is rebuilt after each optimiser step and batch-norm update
+        policy.train()
+        with torch.no_grad():  # training mode normalises by the batch: the trunks themselves, to the bit
+            for a, b in zip(grouped(), in_turn(), strict=True):
+                torch.testing.assert_close(a, b, rtol=0, atol=0)
+        policy.model_step(_batch(policy, 16, seed=step), "train").backward()
+        optimiser.step()
+        optimiser.zero_grad()
+        policy.eval()
+        with torch.no_grad():
+            for a, b in zip(grouped(), in_turn(), strict=True):
+                torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+            stack = policy.__dict__["_grouped"][2]
+            assert policy._grouped_stack(trunks) is stack  # unchanged weights: the same stack
+            assert sum(isinstance(m, torch.nn.Conv2d) for m in stack) == 4 and stack[2].groups == 3
+    with torch.no_grad():
+        trunks[1][0][0].weight.mul_(2.0)  # an in-place change in eval mode, as load_state_dict makes
+        for a, b in zip(grouped(), in_turn(), strict=True):
+            torch.testing.assert_close(a, b, rtol=1e-5, atol=1e-5)
+    features = policy._member_features(policy.preprocess(frames))  # autograd on: the trunks, so gradients reach them
+    features[0].sum().backward()
+    assert trunks[0][0][0].weight.grad is not None
+    recurrent = ARCHITECTURES["recurrent"](ensemble=2, ensemble_trunks=True).eval()
+    assert recurrent._grouped_stack([recurrent.trunk, *recurrent.ensemble_trunks]) is None  # ConvTrunks only

@@ -37,6 +37,7 @@ from torchmetrics.classification import MulticlassAccuracy
 
 from dagger_lightning.actions import FACTORISED, STEERING_DECODES, ActionSet
 from dagger_lightning.models.components.augment import RandomConvolution, build_augmentation
+from dagger_lightning.models.components.trunks import ConvTrunk, grouped_trunks
 
 FRAME_SIZE = 96  # CarRacing's observation is 96x96x3
 INITS = ("xavier", "kaiming")
@@ -80,6 +81,11 @@ def frame_by_frame(fn, frames: torch.Tensor):
     if frames.device.type != "cpu" or len(frames) <= 1:
         return fn(frames)
     return _joined([fn(frames[i : i + 1]) for i in range(len(frames))])
+
+
+def _tensor_states(tensors: list[torch.Tensor]) -> list[tuple[int, int]]:
+    """Where each tensor's storage lies and how often it was changed in place: equal lists, same values."""
+    return [(t.data_ptr(), t._version) for t in tensors]
 
 
 def _joined(parts: list):
@@ -338,6 +344,7 @@ class PolicyModule(L.LightningModule):
         pickled: env workers get a copy of the learner by pickle, and compile their own on use."""
         state = super().__getstate__()
         state["_compiled_forward"] = None
+        state.pop("_grouped", None)  # rebuilt on first use from the weights that travel
         return state
 
     def _make_head(self, features: int) -> nn.Module:
@@ -415,10 +422,35 @@ class PolicyModule(L.LightningModule):
         heads = [self.head, *getattr(self, "ensemble_heads", [])]
         sizes = list(self.action_set.head_sizes)
         if hasattr(self, "ensemble_trunks"):  # each head on its own trunk
-            features = [torch.flatten(trunk(x), 1) for trunk in (self.trunk, *self.ensemble_trunks)]
+            features = self._member_features(x)
         else:
             features = [self.features(x)] * len(heads)
         return [list(torch.split(head(f), sizes, dim=1)) for f, head in zip(features, heads, strict=True)]
+
+    def _member_features(self, x: torch.Tensor) -> list[torch.Tensor]:
+        """Each ensemble trunk's flat features. In eval mode without autograd (rollouts, validation,
+        ``evaluate``), ConvTrunks run as one grouped stack; the stack's weights are copies, so a
+        gradient would not reach the trunks' own."""
+        trunks = [self.trunk, *self.ensemble_trunks]
+        stack = None if self.training or torch.is_grad_enabled() else self._grouped_stack(trunks)
+        if stack is None:
+            return [torch.flatten(trunk(x), 1) for trunk in trunks]
+        return [torch.flatten(part, 1) for part in stack(x).chunk(len(trunks), dim=1)]
+
+    def _grouped_stack(self, trunks: list[nn.Module]) -> nn.Sequential | None:
+        """``grouped_trunks`` of the ensemble's trunks when all are ConvTrunks (else None), built once and
+        rebuilt after any in-place change to their weights or batch-norm statistics (an optimiser step,
+        a training forward, ``load_state_dict``: their version counters move) or a move (``to``: their
+        storage does)."""
+        if any(type(trunk) is not ConvTrunk for trunk in trunks):
+            return None
+        cached = self.__dict__.get("_grouped")
+        if cached is not None and _tensor_states(cached[0]) == cached[1]:
+            return cached[2]
+        tensors = [t for trunk in trunks for t in (*trunk.parameters(), *trunk.buffers())]
+        stack = grouped_trunks(trunks)
+        self.__dict__["_grouped"] = (tensors, _tensor_states(tensors), stack)
+        return stack
 
     @torch.no_grad()
     def act(self, obs: np.ndarray) -> np.ndarray:

@@ -47,6 +47,45 @@ class ConvTrunk(nn.Sequential):
         return torch.flatten(super().forward(x), 1)
 
 
+def _folded(block: ConvBlock) -> tuple[torch.Tensor, torch.Tensor]:
+    """A ConvBlock's convolution with its eval-mode batch norm folded in: (weight, bias)."""
+    conv, norm = block[0], block[1]
+    scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
+    return conv.weight * scale[:, None, None, None], norm.bias - norm.running_mean * scale
+
+
+@torch.no_grad()
+def grouped_trunks(trunks: list[ConvTrunk]) -> nn.Sequential:
+    """Several ConvTrunks of one shape, in eval mode, as one stack of convolutions.
+
+    The first layer's weights are stacked on its output channels (the input is shared), the
+    later layers are grouped per trunk (``groups=K``), and each batch norm is folded into its
+    convolution. The stack's output, split in K along the channels, is each trunk's map to
+    ~3e-7. At batch 1 on the CPU each small convolution costs mostly its call: three half-width
+    trunks in turn take ~3x what the grouped stack does (``python bench/grouped_trunks.py``).
+    The weights are copies, so the stack must be rebuilt when the trunks train.
+    """
+    if len({tuple(t.init_args["channels"]) for t in trunks}) != 1:
+        raise ValueError("grouped_trunks needs trunks of one shape.")
+    layers: list[nn.Module] = []
+    for depth, blocks in enumerate(zip(*trunks, strict=True)):
+        weights, biases = zip(*(_folded(block) for block in blocks), strict=True)
+        conv = blocks[0][0]
+        groups = 1 if depth == 0 else len(trunks)
+        stacked = nn.Conv2d(
+            conv.in_channels * groups,
+            conv.out_channels * len(trunks),
+            conv.kernel_size,
+            conv.stride,
+            conv.padding,
+            groups=groups,
+        ).to(conv.weight)
+        stacked.weight.copy_(torch.cat(weights))
+        stacked.bias.copy_(torch.cat(biases))
+        layers += [stacked, nn.ReLU(inplace=True)]
+    return nn.Sequential(*layers).eval()
+
+
 class RecurrentConvTrunk(nn.Sequential):
     """The recurrent CNN: RCLs after the second and third convolution (12x12 and 6x6 maps at
     48x48 input), where recurrence costs little and still spreads context over the map.

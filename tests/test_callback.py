@@ -2,6 +2,7 @@
 sized to the cores."""
 
 import pytest
+import torch
 
 from dagger_lightning.dagger import rollout as rollout_module
 from dagger_lightning.dagger.callback import DAggerCallback, replaces_best
@@ -34,6 +35,36 @@ def test_keep_rounds_is_refused_under_forward_training():
     assert DAggerCallback(keep_rounds=True).keep_rounds
     with pytest.raises(ValueError, match="drop --dagger.keep_rounds or use another --dagger.method"):
         DAggerCallback(keep_rounds=True, method="forward-training", rounds=2)
+
+
+@pytest.mark.parametrize(
+    "kwargs, message",
+    [
+        ({"average_rounds": 1}, "average_rounds must be 0 .off. or from 2 to --dagger.rounds .4., got 1"),
+        ({"average_rounds": 5}, "average_rounds must be 0 .off. or from 2 to --dagger.rounds .4., got 5"),
+        ({"average_rounds": 2, "reinit_each_round": True}, "takes neither --dagger.reinit_each_round"),
+        ({"average_rounds": 2, "method": "forward-training"}, "nor --dagger.method forward-training"),
+    ],
+)
+def test_average_rounds_refuses_what_it_cannot_average(kwargs, message):
+    assert DAggerCallback(average_rounds=4).average_rounds == 4
+    with pytest.raises(ValueError, match=message):
+        DAggerCallback(rounds=4, **kwargs)
+
+
+def test_mean_state_averages_floats_and_keeps_the_last_integers():
+    from dagger_lightning.models.ensemble import mean_state
+
+    states = [
+        {"w": torch.tensor([1.0, 2.0]), "n": torch.tensor(3)},
+        {"w": torch.tensor([3.0, 5.0]), "n": torch.tensor(7)},
+    ]
+    mean = mean_state(states)
+    assert torch.equal(mean["w"], torch.tensor([2.0, 3.5])) and mean["n"].item() == 7
+    with pytest.raises(ValueError, match="at least 2 state dicts, got 1"):
+        mean_state(states[:1])
+    with pytest.raises(ValueError, match="different entries"):
+        mean_state([states[0], {"w": torch.zeros(2)}])
 
 
 def _selected(scores, margin):

@@ -212,6 +212,33 @@ def test_sigterm_stops_with_a_failing_exit_and_the_resumed_run_is_the_uninterrup
     _same_run(tmp_path, run)
 
 
+def test_average_rounds_makes_the_last_rounds_mean_the_policy_across_a_kill_and_resume(tmp_path):
+    from dagger_lightning.models.ensemble import mean_state
+
+    # keep_rounds too: it must not overwrite the last round's file with the average.
+    averaged = ["--dagger.average_rounds", "2", "--dagger.validate_from", "1", "--dagger.keep_rounds", "true"]
+    # Killed in round 1's training (round 0: 4 batches), after round 0's checkpoint was written; then resumed.
+    _killed_fit(tmp_path, "train-batch:6", *averaged)
+    assert (tmp_path / "checkpoints" / "round0.ckpt").is_file()
+    fit(tmp_path, *averaged, "--ckpt_path", "last")
+    folder = tmp_path / "checkpoints"
+    rounds = [torch.load(folder / f"round{i}.ckpt", weights_only=True)["state_dict"] for i in (0, 1)]
+    mean = mean_state(rounds)
+    best, last = (torch.load(folder / name, weights_only=True)["state_dict"] for name in ("best.ckpt", "last.ckpt"))
+    assert any(not torch.equal(rounds[0][k], rounds[1][k]) for k in mean)  # two rounds, two policies
+    for state in (best, last):
+        assert state.keys() == mean.keys() and all(torch.equal(state[k], mean[k]) for k in mean)
+    history = json.loads((tmp_path / "history.json").read_text())
+    assert history["dagger"]["average_rounds"] == 2 and history["finished"]
+    first, final = history["rounds"]
+    assert "return_mean" not in first  # validate_from 1
+    assert (
+        final["averaged_rounds"] == 2
+        and final["selected_round"] == 1
+        and final["best_return"] == final["selection_score"]
+    )
+
+
 def test_same_seed_gives_the_same_run(run, tmp_path):
     # Killed while writing its first checkpoint (round 0's resume point): nothing half-written is left
     # under the checkpoint's name, no data was committed, and a fresh start then runs as usual.

@@ -48,7 +48,14 @@ from dagger_lightning.data.datamodule import AggregatedDataModule
 from dagger_lightning.envs import MAX_EPISODE_STEPS
 from dagger_lightning.envs.palettes import check_palettes
 from dagger_lightning.faults import crash_point
-from dagger_lightning.models.base import constructor_arguments, reads_steering_classes, seeded_draws, steering_read_as
+from dagger_lightning.models.base import (
+    constructor_arguments,
+    read_checkpoint,
+    reads_steering_classes,
+    seeded_draws,
+    steering_read_as,
+)
+from dagger_lightning.models.ensemble import mean_state
 from dagger_lightning.runfolder import (
     BEST_CHECKPOINT,
     CHECKPOINT_DIRNAME,
@@ -157,6 +164,13 @@ class DAggerCallback(L.Callback):
             (weights and hyperparameters, no resume state), so that ``evaluate --ckpt_path``
             can drive an ensemble of the run's rounds. Off by default; not with
             ``forward-training``, whose learner is one network per segment.
+        average_rounds: K >= 2: after the last round the learner becomes the mean of the
+            weights (batch-norm statistics included) of the last K rounds' policies, each
+            written to ``checkpoints/round{i}.ckpt`` as its round ends; that one network is
+            validated and is best.ckpt (and last.ckpt), whatever the rounds before scored;
+            each round{i}.ckpt keeps that round's own weights, with ``keep_rounds`` too.
+            0 (the default): best.ckpt is the best-scoring validated round. Rounds must
+            warm-start (no ``reinit_each_round``), and not under ``forward-training``.
     """
 
     def __init__(
@@ -186,6 +200,7 @@ class DAggerCallback(L.Callback):
         validate_from: int = 0,
         test_episodes: int = 0,
         keep_rounds: bool = False,
+        average_rounds: int = 0,
     ) -> None:
         super().__init__()
         _check_at_least(1, epochs_per_round=epochs_per_round, episodes_per_round=episodes_per_round,
@@ -240,6 +255,17 @@ class DAggerCallback(L.Callback):
                 "--dagger.keep_rounds keeps one network per round, but forward training drives a network per "
                 "segment (best.ckpt holds them all); drop --dagger.keep_rounds or use another --dagger.method."
             )
+        if average_rounds != 0 and not 2 <= average_rounds <= rounds:
+            raise ValueError(
+                f"--dagger.average_rounds must be 0 (off) or from 2 to --dagger.rounds ({rounds}), "
+                f"got {average_rounds}."
+            )
+        if average_rounds and (reinit_each_round or self.method.name == "forward-training"):
+            raise ValueError(
+                "--dagger.average_rounds averages rounds that warm-start from each other, so it takes neither "
+                "--dagger.reinit_each_round nor --dagger.method forward-training; drop one of them."
+            )
+        self.average_rounds = average_rounds
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written
@@ -393,6 +419,7 @@ class DAggerCallback(L.Callback):
                 "method": self.method.name,
                 "selection_margin": self.selection_margin,
                 "validate_from": self.validate_from,
+                "average_rounds": self.average_rounds,
                 "collect_decode": (self.collect_decode or hparams.get("steering_decode"))
                 if reads_steering_classes(pl_module)
                 else None,  # fmt: skip
@@ -495,13 +522,28 @@ class DAggerCallback(L.Callback):
            the loaders reload D_{i+1} before the next epoch. (Under ``--dagger.method``
            the method's rule says who drives and which states the expert labels.)
         """
-        if i >= self.validate_from:
+        if self.average_rounds and i >= self.rounds - self.average_rounds:
+            trainer.save_checkpoint(self.checkpoint_dir(trainer) / ROUND_CHECKPOINT.format(i), weights_only=True)
+            if i == self.rounds - 1:
+                self._average(trainer, pl_module)
+        if i >= self.validate_from or self._averaged(i):
             self._validate(trainer, pl_module, i)
         else:
             self._append_history(self._round_record(trainer, i))
         self._write_history(trainer, pl_module)  # before the rollouts, which a kill may cut short
         if i + 1 < self.rounds and self.collected_rounds == i + 1:
             self._next_round(trainer, pl_module, i + 1)
+
+    def _averaged(self, round_index: int) -> bool:
+        """Whether the policy validated after ``round_index`` is the rounds' average (``average_rounds``)."""
+        return bool(self.average_rounds) and round_index == self.rounds - 1
+
+    def _average(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """The learner's weights replaced by the mean of the last ``average_rounds`` rounds' (their files)."""
+        first = self.rounds - self.average_rounds
+        paths = [self.checkpoint_dir(trainer) / ROUND_CHECKPOINT.format(i) for i in range(first, self.rounds)]
+        pl_module.load_state_dict(mean_state([read_checkpoint(path)["state_dict"] for path in paths]))
+        rank_zero_info(f"DAgger: the learner is now the mean of rounds {first}-{self.rounds - 1}'s weights.")
 
     def _record_epoch(self, trainer: L.Trainer) -> None:
         epoch = trainer.current_epoch
@@ -638,9 +680,10 @@ class DAggerCallback(L.Callback):
         stats = summarise(results)
         palette_means = {palette: summarise(r)["return_mean"] for palette, r in per_palette.items()}
         score = float(np.mean(list(palette_means.values())))
-        improved = replaces_best(score, self.best_return, self.selection_margin)
+        averaged = self._averaged(round_index)  # the run's policy: best.ckpt whatever it scores
+        improved = averaged or replaces_best(score, self.best_return, self.selection_margin)
         if improved:
-            self.best_return = max(score, self.best_return)
+            self.best_return = score if averaged else max(score, self.best_return)
             self.selected_round = round_index
         record = {
             **self._round_record(trainer, round_index),
@@ -655,6 +698,8 @@ class DAggerCallback(L.Callback):
         }
         if self.selected_round is not None:
             record["dagger/selected_round"] = self.selected_round
+        if averaged:
+            record["dagger/averaged_rounds"] = self.average_rounds
         if len(per_palette) > 1:
             for palette, palette_mean in palette_means.items():
                 record[f"dagger/return_{palette}"] = palette_mean
@@ -664,7 +709,7 @@ class DAggerCallback(L.Callback):
         self._log(trainer, record)
         if improved:
             trainer.save_checkpoint(self.checkpoint_dir(trainer) / BEST_CHECKPOINT, weights_only=False)
-        if self.keep_rounds:
+        if self.keep_rounds and not averaged:  # averaged: round{i}.ckpt holds the round's own weights
             path = self.checkpoint_dir(trainer) / ROUND_CHECKPOINT.format(round_index)
             trainer.save_checkpoint(path, weights_only=True)
         if trainer.is_global_zero:

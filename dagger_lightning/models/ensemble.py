@@ -1,9 +1,12 @@
-"""Several trained policies driving as one (``evaluate --ckpt_path A.ckpt B.ckpt ...``).
+"""Several trained policies driving as one (``evaluate --ckpt_path A.ckpt B.ckpt ...``), and
+one run's rounds averaged into one network (``mean_state``, ``--dagger.average_rounds``).
 
 The learners of one recipe leave the road on different tracks depending on their
 training draw (docs/results/robust.md), so their combined prediction is worth
 measuring: an ensemble over training seeds, or over the rounds of one run (a
-snapshot ensemble, from ``--dagger.keep_rounds``).
+snapshot ensemble, from ``--dagger.keep_rounds``). A run's rounds warm-start from each
+other, so their weights can also be averaged (as stochastic weight averaging does over
+epochs): one forward pass a frame instead of one per member.
 """
 
 from __future__ import annotations
@@ -73,3 +76,24 @@ class EnsemblePolicy:
         per_member = [m.log_probabilities(obs) for m in self.members]
         mean = [torch.stack(heads).mean(dim=0) for heads in zip(*per_member)]
         return self.members[0]._actions(mean)
+
+
+def mean_state(states: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:
+    """The element-wise mean of state dicts of one architecture: weights and floating buffers
+    (batch-norm statistics, averaged like the weights rather than measured again on the data,
+    as SWA's ``update_bn`` would) averaged; integer buffers (batch norm's step count) the last's.
+
+    By hand, not ``torch.optim.swa_utils.AveragedModel``: that keeps a deep copy of the module
+    (a LightningModule, its trainer and metrics with it) and updates it in memory, where a
+    DAgger run's rounds are averaged from the round checkpoints it wrote, which a resumed run
+    finds again on disk.
+    """
+    if len(states) < 2:
+        raise ValueError(f"Averaging needs at least 2 state dicts, got {len(states)}.")
+    keys = [list(s) for s in states]
+    if any(k != keys[-1] for k in keys):
+        raise ValueError("The state dicts to average hold different entries: give one architecture's.")
+    return {
+        key: torch.stack([s[key] for s in states]).mean(dim=0) if value.is_floating_point() else value
+        for key, value in states[-1].items()
+    }

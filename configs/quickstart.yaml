@@ -37,6 +37,13 @@
 # 16:03 UTC on; `... run_recipe.sh quickstart-frame-by-frame S`, fits of 6m28s-7m09s alone on the cores): seeds 0-4
 # 881.4 / 883.7 / 921.7 / 919.7 / 916.1, 904.5 +- 20.2, 6 of 200 under 700 (seeds 0 and 1: 3 each), so the targets
 # hold on seeds 2-4 (docs/results/robust.md, "Session of 2026-12-22 16:03 UTC").
+# With selection_margin 2 (2026-12-24, chosen by a rule written before the runs on 60 development tracks of seeds 0
+# and 5-8: 902.3 and 13 of 300 under 700 against the best-mean rule's 899.0 and 15; averaging rounds 4-6 and keeping
+# the last round lost, 846.0 / 41 and 826.0 / 52): it changes seed 0's pick of seeds 0-4 (round 5 for round 3:
+# 904.1 +- 68.0, 1 under 700, on the 40 test seeds), so seeds 0-4 score 909.1 +- 15.7 with 4 of 200 under 700
+# (`... run_recipe.sh quickstart-keep-rounds S --dagger.keep_rounds true`, docs/results/robust.md, "Session of
+# 2026-12-23 22:17 UTC"). The study's seeds 5-8: 920.4 / 879.9 / 902.8 / 910.7, so over nine seeds 906.6 +- 15.6,
+# 9 of 360 under 700: the targets (>= 910, none under 700) hold on seeds 2-5; the misses are stalls, not spins.
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).
@@ -63,6 +70,7 @@ dagger:
   beta_decay: 0.3  # beta 1, 0.3, 0.09, ...: the learner drives from round 1 on
   collect_decode: argmax
   validate_from: 3  # round 2 validated best in 4 of 44 runs (docs/results/robust.md); a fifth less validation
+  selection_margin: 2  # a later round within 2 points of the best replaces it: chosen over 5 rules on 60 dev tracks (robust.md, 2026-12-23/24)
   seed: 0
 trainer:
   default_root_dir: runs/quickstart

@@ -17,8 +17,8 @@ from __future__ import annotations
 
 import argparse
 import statistics
-import time
 
+import models  # bench/models.py (bench/ is the script's folder)
 import numpy as np
 import torch
 from torch import nn
@@ -49,15 +49,11 @@ class _InTurn(FeedForwardPolicy):
 
 
 def _timed(setups: dict, repeats: int, calls: int = 300) -> dict[str, list[float]]:
+    """Microseconds per call of each setup, ``repeats`` rounds of the setups in turn."""
     times: dict[str, list[float]] = {name: [] for name in setups}
     for _ in range(repeats):
         for name, forward in setups.items():
-            for _ in range(30):
-                forward()
-            start = time.perf_counter()
-            for _ in range(calls):
-                forward()
-            times[name].append((time.perf_counter() - start) / calls * 1e6)
+            times[name].append(models.timed(forward, calls) * 1e6)
     return times
 
 

@@ -33,7 +33,8 @@ def _batch(policy, n: int) -> dict[str, torch.Tensor]:
     }
 
 
-def _timed(fn, repeats: int) -> float:
+def timed(fn, repeats: int) -> float:
+    """Seconds per call of ``fn`` over ``repeats`` calls, after 3 to warm up."""
     for _ in range(3):
         fn()
     start = time.perf_counter()
@@ -62,11 +63,11 @@ def measure(name: str, repeats: int, **kwargs) -> dict[str, float]:
     frames32 = batch64["frames"][:32].numpy()
     return {
         "params": sum(p.numel() for p in policy.parameters()),
-        "train_sps": 64 / _timed(lambda: _train_step(policy, optimiser, batch64), repeats),
-        "act1_ms": _timed(lambda: policy.act(frames1), repeats * 5) * 1e3,
-        "act32_ms": _timed(lambda: policy.act(frames32), repeats) * 1e3 / 32,
-        "act32_batch_ms": _timed(lambda: policy.act(frames32), repeats) * 1e3,
-        "train32_ms": _timed(lambda: _train_step(policy, optimiser, batch32), repeats) * 1e3,
+        "train_sps": 64 / timed(lambda: _train_step(policy, optimiser, batch64), repeats),
+        "act1_ms": timed(lambda: policy.act(frames1), repeats * 5) * 1e3,
+        "act32_ms": timed(lambda: policy.act(frames32), repeats) * 1e3 / 32,
+        "act32_batch_ms": timed(lambda: policy.act(frames32), repeats) * 1e3,
+        "train32_ms": timed(lambda: _train_step(policy, optimiser, batch32), repeats) * 1e3,
     }
 
 
@@ -86,7 +87,7 @@ def train_samples_per_second(name: str, variant: str, repeats: int) -> float:
 
     if variant == "compile":
         step()  # the compile itself is not what is measured
-    return 64 / _timed(step, repeats)
+    return 64 / timed(step, repeats)
 
 
 def measure_variants(repeats: int, variants: tuple[str, ...]) -> dict[str, dict[str, float]]:

@@ -155,11 +155,16 @@ def test_fresh_run_refuses_a_folder_with_data(run):
     assert "already holds" in done.stderr and "--ckpt_path" in done.stderr
 
 
-def _killed_fit(root, crash_at, *extra):
+def _fit_stopped_at(root, crash_at, *extra, signal_name="SIGKILL"):
+    """A tiny fit that sends itself ``signal_name`` at the crash point ``crash_at`` (faults.py)."""
     cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(root),
            *NO_WANDB, *extra]  # fmt: skip
-    env = {**os.environ, "DAGGER_LIGHTNING_CRASH_AT": crash_at}
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    env = {**os.environ, "DAGGER_LIGHTNING_CRASH_AT": crash_at, "DAGGER_LIGHTNING_CRASH_SIGNAL": signal_name}
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+
+
+def _killed_fit(root, crash_at, *extra):
+    done = _fit_stopped_at(root, crash_at, *extra)
     assert done.returncode == -signal.SIGKILL, f"{crash_at} was not reached: {done.stderr[-2000:]}"
     store = AggregateStore(root / "data")
     store.verify()  # what is committed is whole
@@ -201,10 +206,7 @@ def test_sigkill_anywhere_then_resume_gives_the_uninterrupted_run(run, tmp_path)
 def test_sigterm_stops_with_a_failing_exit_and_the_resumed_run_is_the_uninterrupted_one(run, tmp_path):
     # A scheduler's stop (SIGTERM) mid-epoch: Lightning finishes the batch and returns; the command
     # must not exit 0 as if the run were done, and what it saved must resume as a kill's does.
-    cmd = [sys.executable, "-m", "dagger_lightning", "fit", *TINY, "--trainer.default_root_dir", str(tmp_path),
-           *NO_WANDB, "--dagger.keep_rounds", "true"]  # fmt: skip
-    env = {**os.environ, "DAGGER_LIGHTNING_CRASH_AT": "train-batch:6", "DAGGER_LIGHTNING_CRASH_SIGNAL": "SIGTERM"}
-    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600, env=env)
+    done = _fit_stopped_at(tmp_path, "train-batch:6", "--dagger.keep_rounds", "true", signal_name="SIGTERM")
     assert done.returncode == 128 + signal.SIGTERM, done.stderr[-2000:]
     assert "stopped by SIGTERM" in done.stderr and "--ckpt_path last" in done.stderr
     assert not json.loads((tmp_path / "history.json").read_text())["finished"]

@@ -457,11 +457,11 @@ class DAggerCallback(L.Callback):
         # Lightning has no public "was max_epochs set?": an unset one reads as its default,
         # 1000 (or None/-1). Those mean "every round"; a smaller --trainer.max_epochs stops early.
         trainer.fit_loop.max_epochs = wanted if current in (None, -1, 1000) else min(current, wanted)
-        # The aggregate grows once a round, but the loaders are rebuilt every epoch (a memmap
-        # reopened: milliseconds): Lightning counts its interval from the last rebuild, and a run
-        # resumed from a round's resume point (written inside an epoch's end) rebuilds one epoch
-        # early, so with every epochs_per_round each later round's first epoch trained on the
-        # aggregate without that round (a resumed run was not the uninterrupted one).
+        # The aggregate grows once a round, but the loaders are rebuilt every epoch (~80 ms for
+        # the quickstart's 70 episodes, train and val). Lightning counts its interval from the
+        # last rebuild, and a run resumed from a round's resume point (written inside an epoch's
+        # end) rebuilt one epoch early: with every epochs_per_round, each later round's first
+        # epoch trained on the aggregate without that round.
         trainer.reload_dataloaders_every_n_epochs = 1
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:

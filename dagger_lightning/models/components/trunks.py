@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import torch
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_weights
 
 from dagger_lightning.models.components.attention import AttentionGate
 from dagger_lightning.models.components.blocks import ConvBlock
@@ -50,8 +51,9 @@ class ConvTrunk(nn.Sequential):
 def _folded(block: ConvBlock) -> tuple[torch.Tensor, torch.Tensor]:
     """A ConvBlock's convolution with its eval-mode batch norm folded in: (weight, bias)."""
     conv, norm = block[0], block[1]
-    scale = norm.weight / torch.sqrt(norm.running_var + norm.eps)
-    return conv.weight * scale[:, None, None, None], norm.bias - norm.running_mean * scale
+    return fuse_conv_bn_weights(
+        conv.weight, conv.bias, norm.running_mean, norm.running_var, norm.eps, norm.weight, norm.bias
+    )
 
 
 @torch.no_grad()
@@ -61,7 +63,7 @@ def grouped_trunks(trunks: list[ConvTrunk]) -> nn.Sequential:
     The first layer's weights are stacked on its output channels (the input is shared), the
     later layers are grouped per trunk (``groups=K``), and each batch norm is folded into its
     convolution. The stack's output, split in K along the channels, is each trunk's map to
-    ~3e-7. At batch 1 on the CPU each small convolution costs mostly its call: three half-width
+    ~5e-7. At batch 1 on the CPU each small convolution costs mostly its call: three half-width
     trunks in turn take ~3x what the grouped stack does (``python bench/grouped_trunks.py``).
     The weights are copies, so the stack must be rebuilt when the trunks train.
     """

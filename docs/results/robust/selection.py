@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from dagger_lightning.dagger.callback import replaces_best
+
 HERE = Path(__file__).parent
 FLOOR = 700.0
 
@@ -29,10 +31,10 @@ def _episodes(path: Path) -> list[dict]:
 
 
 def _latest_within(scores: dict[int, float], margin: float) -> int:
-    """``--dagger.selection_margin``'s pick (``callback.replaces_best``), the rounds in order."""
+    """The round that ``--dagger.selection_margin`` keeps: the callback's own rule, the rounds in order."""
     best, kept = -np.inf, None
     for r, score in sorted(scores.items()):
-        if score > best or (margin > 0 and score >= best - margin):
+        if replaces_best(score, best, margin):
             best, kept = max(score, best), r
     return kept
 
@@ -60,9 +62,10 @@ def main() -> None:
     args = parser.parse_args()
     low, high = (int(x) for x in args.rounds.split("-"))
     rounds = list(range(low, high + 1))
-    runs = {s: HERE / args.name / f"seed{s}" for s in args.seeds}
+    folders = [HERE / args.name / f"seed{s}" for s in args.seeds]
+    runs = {run: picks(run, rounds) for run in folders}  # each seed's history read once
     if args.needed:
-        kept = {pick for run in runs.values() for pick in picks(run, rounds).values() if isinstance(pick, int)}
+        kept = {pick for chosen in runs.values() for pick in chosen.values() if isinstance(pick, int)}
         print(" ".join(str(r) for r in sorted(kept)))
         return
     rules = ["mean10", "last", "margin2", "margin5", "worst10", "avg456"]
@@ -70,8 +73,8 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for rule in rules:
         seed_means, under, laps, episodes, kept = [], 0, 0, 0, []
-        for run in runs.values():
-            pick = picks(run, rounds)[rule]
+        for run, chosen in runs.items():
+            pick = chosen[rule]
             path = run / f"dev60_{pick if isinstance(pick, str) else f'round{pick}'}_normal.json"
             if not path.exists():
                 kept.append("-")

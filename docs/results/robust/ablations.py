@@ -20,7 +20,9 @@ permutation test of the per-seed means: the share of the ways to split all the s
 groups of those sizes whose mean difference is at least the observed one (one-sided).
 ``--dev`` reads the development-seed files instead (``dev_best_PALETTE.json``, 20 episodes from
 seed 900000, on the palettes ``run_recipe.sh``'s ``DEV_PALETTES`` drove), the ones recipes are
-compared on.
+compared on; ``--dev60`` the 60-track ones (``dev60_best_normal.json``, 60 episodes from seed
+900000 on normal), which the selection and class-weights studies decided on. The last column
+counts the first palette's episodes under 700 over the row's seeds.
 """
 
 import argparse
@@ -39,6 +41,7 @@ HERE = Path(__file__).parent
 PALETTES = ("normal", *(p for p in TEST_PALETTES if p != "normal"))
 PREFIX = "eval_best_"  # the test seeds' files; --dev: the development seeds'
 DEV_PALETTES = ("normal", "random", "lowcontrast")
+FLOOR = 700.0  # the quickstart's target: no test episode under it
 
 
 def cell(path: Path) -> str:
@@ -110,7 +113,7 @@ def difference_row(first: str, second: str) -> list[str]:
             continue
         x, y = ([[e["return"] for e in seed["episodes"]] for seed in tested] for tested in (x, y))
         cells.append(str(intervals.difference(x, y)))
-    return [f"{first} - {second}", *cells, "", ""]
+    return [f"{first} - {second}", *cells, "", "", ""]
 
 
 def permutation_p(first: str, second: str, palette: str) -> float | None:
@@ -139,7 +142,10 @@ def row(run: str) -> list[str]:
     for f in seeds:
         by_name.setdefault(f.parent.name, []).append(f.name[4:])
     title = " + ".join(f"{name} (seed{'s' * (len(s) > 1)} {', '.join(s)})" for name, s in by_name.items())
-    return [title, *cells, fit, f"{counted[0]:,} / {counted[1]:,}"]
+    first = [f / f"{PREFIX}{PALETTES[0]}.json" for f in seeds]
+    under = (str(sum(e["return"] < FLOOR for p in first for e in json.loads(p.read_text())["episodes"]))
+             if all(p.is_file() for p in first) else "—")  # fmt: skip
+    return [title, *cells, fit, f"{counted[0]:,} / {counted[1]:,}", under]
 
 
 if __name__ == "__main__":
@@ -151,16 +157,19 @@ if __name__ == "__main__":
     )
     parser.add_argument("--difference", action="store_true", help="with two rows: add the first minus the second")
     parser.add_argument("--dev", action="store_true", help="the development seeds' files (normal, random, lowcontrast)")
+    parser.add_argument("--dev60", action="store_true", help="the 60 development tracks' files (normal)")
     parser.add_argument("--palettes", nargs="+", help="these palettes' columns instead (--dev --palettes normal green)")
     args = parser.parse_args()
     if args.dev:
         PREFIX, PALETTES = "dev_best_", DEV_PALETTES
+    if args.dev60:
+        PREFIX, PALETTES = "dev60_best_", ("normal",)
     if args.palettes:
         PALETTES = tuple(args.palettes)
     if args.difference and len(args.runs) != 2:
         parser.error(f"--difference compares two rows; got {len(args.runs)}: {' '.join(args.runs)}.")
     rows = [row(r) for r in args.runs] + ([difference_row(*args.runs)] if args.difference else [])
-    header = ["run", *PALETTES, "fit", "labels (best.ckpt / collected)"]
+    header = ["run", *PALETTES, "fit", "labels (best.ckpt / collected)", f"{PALETTES[0]} under {FLOOR:.0f}"]
     print("\n".join(report._table(header, rows)))
     if args.difference:
         tests = {p: permutation_p(*args.runs, p) for p in PALETTES}

@@ -46,8 +46,8 @@
 # 9 of 360 under 700: the targets (>= 910, none under 700) hold on seeds 2-5; the misses are stalls, not spins.
 # The class weights kept on fresh seeds 9-12 (2026-12-24, a rule written before the fits, 60 dev tracks: 2 of 240
 # under 700 against 6 without them; `... run_recipe.sh quickstart-cw-weighted S`): test seeds 920.6 / 894.3 / 888.9
-# / 909.9, so over thirteen seeds 0-12 905.6 +- 14.8 with 14 of 520 under 700 (robust.md, "Session of
-# 2026-12-24 02:36 UTC").
+# / 909.9, seeds 13-14 (after it) 914.3 / 918.2, so over fifteen seeds 0-14 907.0 +- 14.2 with 14 of 600 under
+# 700 (robust.md, "Session of 2026-12-24 02:36 UTC").
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

@@ -142,9 +142,8 @@ def row(run: str) -> list[str]:
     for f in seeds:
         by_name.setdefault(f.parent.name, []).append(f.name[4:])
     title = " + ".join(f"{name} (seed{'s' * (len(s) > 1)} {', '.join(s)})" for name, s in by_name.items())
-    first = [f / f"{PREFIX}{PALETTES[0]}.json" for f in seeds]
-    under = (str(sum(e["return"] < FLOOR for p in first for e in json.loads(p.read_text())["episodes"]))
-             if all(p.is_file() for p in first) else "—")  # fmt: skip
+    tested = _tested(run, PALETTES[0])
+    under = "—" if tested is None else str(sum(e["return"] < FLOOR for seed in tested for e in seed["episodes"]))
     return [title, *cells, fit, f"{counted[0]:,} / {counted[1]:,}", under]
 
 

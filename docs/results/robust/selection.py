@@ -26,10 +26,6 @@ HERE = Path(__file__).parent
 FLOOR = 700.0
 
 
-def _episodes(path: Path) -> list[dict]:
-    return json.loads(path.read_text())["episodes"]
-
-
 def _latest_within(scores: dict[int, float], margin: float) -> int:
     """The round that ``--dagger.selection_margin`` keeps: the callback's own rule, the rounds in order."""
     best, kept = -np.inf, None
@@ -79,13 +75,13 @@ def main() -> None:
             if not path.exists():
                 kept.append("-")
                 continue
-            found = _episodes(path)
-            returns, lap = [e["return"] for e in found], sum(e["lap_finished"] for e in found)
+            found = json.loads(path.read_text())["episodes"]
+            returns = [e["return"] for e in found]
             kept.append(str(pick).removeprefix("avg"))
             seed_means.append(float(np.mean(returns)))
             under += sum(r < FLOOR for r in returns)
             episodes += len(returns)
-            laps += lap
+            laps += sum(e["lap_finished"] for e in found)
         if not seed_means:
             continue
         spread = f" ± {np.std(seed_means, ddof=1):.1f}" if len(seed_means) > 1 else ""

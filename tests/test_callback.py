@@ -122,6 +122,38 @@ def test_the_collection_rollouts_read_the_steering_as_collect_decode(tmp_path, m
         assert policy.steering_decode == "expected"
 
 
+def test_only_the_collection_rollouts_are_perturbed(tmp_path, monkeypatch):
+    from types import SimpleNamespace
+
+    from dagger_lightning.dagger import callback as callback_module
+    from dagger_lightning.dagger.methods import BetaMixing, Perturbed
+    from dagger_lightning.data.datamodule import AggregatedDataModule
+    from dagger_lightning.data.store import AggregateStore
+    from dagger_lightning.models import FeedForwardPolicy
+
+    with pytest.raises(ValueError, match="--dagger.perturb_rate must be in .0, 1., .* got 1.5, 10 and 1.0"):
+        DAggerCallback(perturb_rate=1.5)
+    with pytest.raises(ValueError, match="got 0.01, 0 and 1.0"):
+        DAggerCallback(perturb_rate=0.01, perturb_steps=0)
+    rules = []
+    monkeypatch.setattr(callback_module, "rollout", lambda *args, rule=None, **kwargs: rules.append(rule) or [])
+    datamodule = AggregatedDataModule()
+    datamodule.store = AggregateStore(tmp_path / "data")
+    trainer = SimpleNamespace(global_rank=0, is_global_zero=True, strategy=SimpleNamespace(barrier=lambda: None),
+                              datamodule=datamodule, loggers=[], global_step=0)  # fmt: skip
+    for rate, wrapped in ((0.0, False), (0.002, True)):
+        callback = DAggerCallback(perturb_rate=rate, perturb_steps=7, perturb_scale=0.5, beta="constant",
+                                  beta_value=0.5)  # fmt: skip
+        callback._envs = object()  # no env workers: the rollout is the stand-in above
+        callback._collect(trainer, FeedForwardPolicy(), 1, resumed=True)
+        rule = rules[-1]
+        assert isinstance(rule, Perturbed) == wrapped
+        inner = rule.rule if wrapped else rule
+        assert isinstance(inner, BetaMixing) and inner.beta == 0.5
+        if wrapped:
+            assert (rule.rate, rule.steps, rule.scale) == (0.002, 7, 0.5)
+
+
 def test_collect_decode_is_refused_for_a_regression_policy(tmp_path):
     from types import SimpleNamespace
 

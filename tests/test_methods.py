@@ -9,10 +9,12 @@ import torch
 from dagger_lightning.actions import ActionSet
 from dagger_lightning.dagger.methods import (
     METHODS,
+    BetaMixing,
     DoubtGate,
     EnsembleDAgger,
     ForwardTraining,
     HumanGate,
+    Perturbed,
     SegmentedDriving,
     SegmentedPolicy,
     SMILe,
@@ -85,6 +87,56 @@ def test_dagger_rule_is_the_papers_beta_mixing_step_by_step():
         assert np.array_equal(records[i].learner_acted, learner)
         assert np.array_equal(records[i].steps, np.arange(len(frames)))
         assert results[i].expert_steps == int((~learner).sum())
+
+
+def test_perturbation_bursts_add_one_offset_to_whoever_drives_and_label_as_the_rule_does():
+    # The reference by hand: the rule's Bernoulli draw, then the burst's draws, from the
+    # episode's own generator; the offset clipped onto the steering of whoever acts.
+    policy, beta, mix, seeds, steps = Weaving(), 0.5, (4, 2, 0), [21, 22], 120
+    rate, length, scale = 0.05, 6, 1.0
+    reference = []
+    for seed in seeds:
+        env = env_factory("normal", steps)()
+        obs, info = env.reset(seed=seed)
+        rng = np.random.default_rng([*mix, seed])
+        frames, learner, total, left, value, moved = [], [], 0.0, 0, 0.0, 0
+        for _ in range(steps):
+            expert = info["expert_action"].astype(np.float32)
+            expert_acts = rng.random() < beta
+            if left == 0 and rng.random() < rate:
+                left, value = length, rng.uniform(-scale, scale)
+            offset = value if left else 0.0
+            left = max(left - 1, 0)
+            moved += offset != 0
+            frames.append(obs.copy())
+            learner.append(not expert_acts and offset == 0)
+            action = expert if expert_acts else np.array([policy.act(obs[None])[0, 0], *expert[1:]], np.float32)
+            action = np.array([np.clip(action[0] + np.float32(offset), -1, 1), *action[1:]], np.float32)
+            obs, reward, terminated, truncated, info = env.step(action)
+            total += reward
+            if terminated or truncated:
+                break
+        env.close()
+        reference.append((total, np.stack(frames), np.array(learner), moved))
+    rule = Perturbed(BetaMixing(beta, policy), rate, length, scale)
+    for num_envs in (1, 2):  # in this process, then shipped to a worker per env
+        results, records = _records(make_vector_env(num_envs, "normal", steps), seeds, policy=policy, beta=beta,
+                                    mix_seed=mix, rule=rule)  # fmt: skip
+        for i, (total, frames, learner, moved) in enumerate(reference):
+            assert results[i].episode_return == pytest.approx(total, abs=1e-9)
+            assert np.array_equal(records[i].frames, frames)  # every state labelled, bursts included
+            assert np.array_equal(records[i].learner_acted, learner)
+            assert results[i].perturbed_steps == moved > 0
+
+
+def test_perturbation_ships_no_learner_the_rule_does_not_need_and_refuses_bad_settings():
+    policy = Weaving()
+    shipped = Perturbed(BetaMixing(1.0, policy), 0.01, 5, 0.5).shipped()
+    assert isinstance(shipped, Perturbed) and shipped.rule.policy is None and not shipped.needs_learner
+    assert Perturbed(BetaMixing(0.3, policy), 0.01, 5, 0.5).shipped().rule.policy is policy
+    for rate, steps, scale in ((0.0, 5, 0.5), (1.0, 5, 0.5), (0.01, 0, 0.5), (0.01, 5, 0.0), (0.01, 5, 2.5)):
+        with pytest.raises(ValueError, match=rf"got {rate}, {steps} and {scale}\."):
+            Perturbed(BetaMixing(1.0, None), rate, steps, scale)
 
 
 class RecordingHumanGate(HumanGate):

@@ -41,7 +41,15 @@ import torch
 from lightning.pytorch.utilities import rank_zero_info
 
 from dagger_lightning.actions import STEERING_DECODES
-from dagger_lightning.dagger.methods import ENSEMBLE_RATE, HG_DISTANCE, HG_HEADING, SMILE_ALPHA, make_method
+from dagger_lightning.dagger.methods import (
+    ENSEMBLE_RATE,
+    HG_DISTANCE,
+    HG_HEADING,
+    SMILE_ALPHA,
+    Perturbed,
+    check_perturbation,
+    make_method,
+)
 from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.dagger.schedules import BetaSchedule
 from dagger_lightning.data.datamodule import AggregatedDataModule
@@ -171,6 +179,14 @@ class DAggerCallback(L.Callback):
             each round{i}.ckpt keeps that round's own weights, with ``keep_rounds`` too.
             0 (the default): best.ckpt is the best-scoring validated round. Rounds must
             warm-start (no ``reinit_each_round``), and not under ``forward-training``.
+        perturb_rate: > 0: DART-style steering noise in bursts, in the training rollouts of
+            every round and method (``methods.Perturbed``): each step outside a burst starts
+            one with this probability (0.002: about two per 1000-step episode). The rule
+            labels the states as it would without them. 0 (the default): no bursts.
+            Validation, tests and ``evaluate`` are never perturbed.
+        perturb_steps: a burst's length in steps (50 steps are one second).
+        perturb_scale: a burst adds one offset drawn from U(-perturb_scale, perturb_scale)
+            to the executed steering (clipped to [-1, 1]) for its steps.
     """
 
     def __init__(
@@ -201,6 +217,9 @@ class DAggerCallback(L.Callback):
         test_episodes: int = 0,
         keep_rounds: bool = False,
         average_rounds: int = 0,
+        perturb_rate: float = 0.0,
+        perturb_steps: int = 10,
+        perturb_scale: float = 1.0,
     ) -> None:
         super().__init__()
         _check_at_least(1, epochs_per_round=epochs_per_round, episodes_per_round=episodes_per_round,
@@ -266,6 +285,9 @@ class DAggerCallback(L.Callback):
                 "--dagger.reinit_each_round nor --dagger.method forward-training; drop one of them."
             )
         self.average_rounds = average_rounds
+        if perturb_rate:
+            check_perturbation(perturb_rate, perturb_steps, perturb_scale)
+        self.perturb_rate, self.perturb_steps, self.perturb_scale = float(perturb_rate), perturb_steps, perturb_scale
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written
@@ -614,7 +636,7 @@ class DAggerCallback(L.Callback):
                 keep_frames=True,
                 progress=f"round {round_index} rollouts ({self._describe(beta)})" if trainer.is_global_zero else None,
                 on_episode=commit,
-                rule=self.method.rule(round_index, beta, pl_module, store),
+                rule=self._collection_rule(round_index, beta, pl_module, store),
             )
         trainer.strategy.barrier()
         shards = store.shards()  # every rank's, read once
@@ -623,6 +645,13 @@ class DAggerCallback(L.Callback):
         self.collecting = None
         self.timings["rollout_s"] += time.perf_counter() - start
         self._log_collection(trainer, round_index, beta, shards, results)
+
+    def _collection_rule(self, round_index: int, beta: float, pl_module, store):
+        """The method's rule for the round's training rollouts, with steering bursts if asked for."""
+        rule = self.method.rule(round_index, beta, pl_module, store)
+        if not self.perturb_rate:
+            return rule
+        return Perturbed(rule, self.perturb_rate, self.perturb_steps, self.perturb_scale)
 
     def _log_collection(self, trainer: L.Trainer, round_index: int, beta: float, shards, results) -> None:
         """The round's label counts (history and loggers) and its rollouts' statistics."""
@@ -647,6 +676,8 @@ class DAggerCallback(L.Callback):
             metrics["dagger/learner_fraction"] = stats["learner_fraction"]
             metrics["dagger/expert_agreement"] = stats["expert_agreement"]
             metrics["dagger/collect_wrong_way_fraction"] = stats["wrong_way_fraction"]
+            if self.perturb_rate:
+                metrics["dagger/perturbed_fraction"] = sum(r.perturbed_steps for r in results) / stats["steps"]
         self._log(trainer, metrics)
         rank_zero_info(
             f"DAgger round {round_index}: {self._describe(beta)}, {labels} labels ({expert_steps} expert-driven), "

@@ -72,12 +72,15 @@ class Step:
         learner_actions: [n, 3] the learner's actions (where it ran), or None.
         stop: bool [n], True where the episode ends after this step (nothing after
             it would be labelled), or None: episodes end with the env's own end.
+        steering_offset: float [n], added to the executed steering, which is then clipped to
+            [-1, 1] (``Perturbed``; 0 where the actor's steering stands), or None: no offset.
     """
 
     expert_acts: np.ndarray
     labelled: np.ndarray
     learner_actions: np.ndarray | None
     stop: np.ndarray | None = None
+    steering_offset: np.ndarray | None = None
 
 
 class Rule:
@@ -89,6 +92,10 @@ class Rule:
 
     def step(self, episodes: Sequence[Any], obs: np.ndarray, track_error: np.ndarray) -> Step:
         raise NotImplementedError
+
+    def shipped(self) -> Rule:
+        """The rule as sent to env workers: without a learner it does not drive."""
+        return self
 
 
 class BetaMixing(Rule):
@@ -108,6 +115,51 @@ class BetaMixing(Rule):
         expert_acts = np.array([e.rng.random() < self.beta if e is not None else True for e in episodes])
         learner = act(self.policy, obs, episodes) if self.needs_learner else None
         return Step(expert_acts, np.ones(len(episodes), dtype=bool), learner)
+
+    def shipped(self) -> Rule:
+        return self if self.needs_learner else BetaMixing(self.beta, None)  # no torch in the workers
+
+
+class Perturbed(Rule):
+    """DART-style steering noise (Laskey et al. 2017) on top of ``rule``, in bursts: each step
+    outside a burst starts one with probability ``rate``; for ``steps`` steps an offset drawn
+    once from U(-scale, scale) is then added to the steering of whoever drives (clipped to
+    [-1, 1]), and the pedals stay the actor's. The states a
+    burst leads to (the road's edge, the grass, a car turned across the road) are labelled as
+    ``rule`` says, so the expert's recoveries from them join the aggregate, which a learner
+    that rarely leaves the road would otherwise never collect. Draws come from each episode's
+    ``rng``, so the bursts are the same for any num_envs."""
+
+    def __init__(self, rule: Rule, rate: float, steps: int, scale: float) -> None:
+        check_perturbation(rate, steps, scale)
+        self.rule, self.rate, self.steps, self.scale = rule, rate, steps, scale
+        self.needs_learner = rule.needs_learner
+
+    def step(self, episodes, obs, track_error) -> Step:
+        step = self.rule.step(episodes, obs, track_error)
+        step.steering_offset = np.zeros(len(episodes), dtype=np.float32)
+        for slot, episode in enumerate(episodes):
+            if episode is None:
+                continue
+            left, value = episode.state.get("burst", (0, 0.0))
+            if left == 0 and episode.rng.random() < self.rate:
+                left, value = self.steps, float(episode.rng.uniform(-self.scale, self.scale))
+            if left:
+                step.steering_offset[slot], left = value, left - 1
+            episode.state["burst"] = (left, value)
+        return step
+
+    def shipped(self) -> Rule:
+        return Perturbed(self.rule.shipped(), self.rate, self.steps, self.scale)
+
+
+def check_perturbation(rate: float, steps: int, scale: float) -> None:
+    """Refuse burst settings that perturb nothing, or every step."""
+    if not (0.0 < rate < 1.0 and steps >= 1 and 0.0 < scale <= 2.0):
+        raise ValueError(
+            f"--dagger.perturb_rate must be in (0, 1), --dagger.perturb_steps at least 1 and "
+            f"--dagger.perturb_scale in (0, 2]; got {rate}, {steps} and {scale}."
+        )
 
 
 def act(policy, obs: np.ndarray, episodes: Sequence[Any]) -> np.ndarray:

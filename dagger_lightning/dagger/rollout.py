@@ -104,6 +104,8 @@ class EpisodeResult:
         learner_steps, agreement_steps, compared_steps: the steps the learner drove,
             those where its classes were the expert's, and the steps where it ran.
         expert_steps: the steps the expert drove.
+        perturbed_steps: the steps whose steering a perturbation burst moved
+            (``methods.Perturbed``); they count as neither the expert's nor the learner's.
         labelled_steps: the states the expert labelled (the record's length).
         wrong_way_steps: the steps the car spent on the road pointing against its direction
             (heading error above ``WRONG_WAY_HEADING``): after a spin, a frame of the road
@@ -132,6 +134,7 @@ class EpisodeResult:
     wrong_way_steps: int = 0
     stalled_steps: int = 0
     tiles_left: int = 0
+    perturbed_steps: int = 0
     record: EpisodeRecord | None = None
     video: np.ndarray | None = field(default=None, repr=False)
 
@@ -463,37 +466,48 @@ def _executed_actions(
     """The actions the rule's decision executes, and, where the learner ran, whether
     it picked the expert's classes."""
     actions = expert_actions.copy() if expert_transform is None else expert_transform(expert_actions)
-    if step.learner_actions is None:
-        return actions, None
-    chosen = step.learner_actions.copy()
-    if not action_set.predicts_pedals:
-        chosen[:, 1:] = expert_actions[:, 1:]  # cruise control: the expert's speed loop
-    actions[~step.expert_acts] = chosen[~step.expert_acts]
-    # One vectorised encode per step for every env: does the learner pick the expert's classes?
-    agrees = (action_set.encode(step.learner_actions) == action_set.encode(expert_actions)).all(axis=1)
+    agrees = None
+    if step.learner_actions is not None:
+        chosen = step.learner_actions.copy()
+        if not action_set.predicts_pedals:
+            chosen[:, 1:] = expert_actions[:, 1:]  # cruise control: the expert's speed loop
+        actions[~step.expert_acts] = chosen[~step.expert_acts]
+        # One vectorised encode per step for every env: does the learner pick the expert's classes?
+        agrees = (action_set.encode(step.learner_actions) == action_set.encode(expert_actions)).all(axis=1)
+    if step.steering_offset is not None:
+        actions[:, 0] = np.clip(actions[:, 0] + step.steering_offset, -1.0, 1.0)
     return actions, agrees
+
+
+def _bursts(step: Step) -> np.ndarray:
+    """bool [n]: the slots whose steering a perturbation moves at this step."""
+    offset = step.steering_offset
+    return np.zeros(len(step.expert_acts), dtype=bool) if offset is None else offset != 0
 
 
 def _observe(
     episode: _Episode, obs: np.ndarray, expert_action: np.ndarray, expert_acted: bool, labelled: bool, agrees,
-    rec: _Recording,
+    perturbed: bool, rec: _Recording,
 ) -> None:  # fmt: skip
-    """Keep what the episode needs of the state it is in, before the step."""
+    """Keep what the episode needs of the state it is in, before the step. A perturbed step's
+    steering is neither the expert's nor the learner's, so it counts as neither's."""
     result = episode.result
+    learner_acted = not expert_acted and not perturbed
     if labelled:
         result.labelled_steps += 1
         if rec.keep_frames:
             episode.frames.append(np.array(obs))
             episode.expert.append(expert_action)
-            episode.learner.append(not expert_acted)
+            episode.learner.append(learner_acted)
             episode.steps.append(result.length)
     if episode.index < rec.video_episodes:
         episode.video.append(np.array(obs))
-    result.expert_steps += int(expert_acted)
+    result.expert_steps += int(expert_acted and not perturbed)
+    result.perturbed_steps += int(perturbed)
     if agrees is not None:
         result.compared_steps += 1
         result.agreement_steps += int(agrees)
-        result.learner_steps += int(not expert_acted)
+        result.learner_steps += int(learner_acted)
 
 
 def _finish(episode: _Episode, info: dict, slot: int, terminated: bool, final_obs: np.ndarray,
@@ -617,9 +631,7 @@ def _rollout_in_workers(envs: EpisodeWorkers, queue: list[tuple[int, int]], resu
     if device is not None and getattr(device, "type", "cpu") != "cpu":
         raise ValueError(f"A learner on {device} cannot be shipped to env workers; make the envs with "
                          "make_vector_env(..., inference='main').")  # fmt: skip
-    rule, rec = job["rule"], job["rec"]
-    if isinstance(rule, BetaMixing) and not rule.needs_learner:
-        rule = BetaMixing(rule.beta, None)  # the expert alone: no learner to pickle, no torch in the workers
+    rule, rec = job["rule"].shipped(), job["rec"]
 
     def arrived(index: int, result: EpisodeResult) -> None:
         results[index] = result
@@ -649,11 +661,12 @@ class _Lane:
         step = rule.step(self.slots.episodes, self.obs, self.seen.track_error)
         actions, agrees = _executed_actions(step, self.seen.expert_actions, action_set, expert_transform)
         wrong_way = np.abs(self.seen.track_error[:, 1]) > WRONG_WAY_HEADING
+        burst = _bursts(step)
         for slot, episode in enumerate(self.slots.episodes):
             if episode is not None:
                 episode.result.wrong_way_steps += int(wrong_way[slot])
                 _observe(episode, self.obs[slot], self.seen.expert_actions[slot], step.expert_acts[slot],
-                         step.labelled[slot], None if agrees is None else agrees[slot], rec)  # fmt: skip
+                         step.labelled[slot], None if agrees is None else agrees[slot], burst[slot], rec)  # fmt: skip
         self.step, self.actions, self.in_flight = step, actions, True
         if self.asynchronous:
             with _workers_alive(self.envs):

@@ -48,6 +48,10 @@
 # under 700 against 6 without them; `... run_recipe.sh quickstart-cw-weighted S`): test seeds 920.6 / 894.3 / 888.9
 # / 909.9, seeds 13-14 (after it) 914.3 / 918.2, so over fifteen seeds 0-14 907.0 +- 14.2 with 14 of 600 under
 # 700 (robust.md, "Session of 2026-12-24 02:36 UTC").
+# On an AVX-512 CPU (2026-12-24 09:52 UTC, fresh seeds 15-22, `... run_recipe.sh quickstart-perturb-none S`): fits of
+# 3m18s-4m51s, test seeds 880.8 +- 45.9 with 23 of 320 under 700 (seeds 17 and 22 collapsed). Steering bursts in the
+# rollouts (--dagger.perturb_rate 0.002 --dagger.perturb_steps 10) lost on 60 dev tracks per seed: 63 of 480 under 700
+# against 31 (robust.md, "Session of 2026-12-24 09:52 UTC").
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

@@ -109,7 +109,7 @@ def test_perturbation_bursts_add_one_offset_to_whoever_drives_and_label_as_the_r
             left = max(left - 1, 0)
             moved += offset != 0
             frames.append(obs.copy())
-            learner.append(not expert_acts and offset == 0)
+            learner.append(not expert_acts)
             action = expert if expert_acts else np.array([policy.act(obs[None])[0, 0], *expert[1:]], np.float32)
             action = np.array([np.clip(action[0] + np.float32(offset), -1, 1), *action[1:]], np.float32)
             obs, reward, terminated, truncated, info = env.step(action)
@@ -127,6 +127,7 @@ def test_perturbation_bursts_add_one_offset_to_whoever_drives_and_label_as_the_r
             assert np.array_equal(records[i].frames, frames)  # every state labelled, bursts included
             assert np.array_equal(records[i].learner_acted, learner)
             assert results[i].perturbed_steps == moved > 0
+            assert results[i].expert_steps + results[i].learner_steps == len(frames)
 
 
 def test_perturbation_ships_no_learner_the_rule_does_not_need_and_refuses_bad_settings():

@@ -124,11 +124,11 @@ class Perturbed(Rule):
     """DART-style steering noise (Laskey et al. 2017) on top of ``rule``, in bursts: each step
     outside a burst starts one with probability ``rate``; for ``steps`` steps an offset drawn
     once from U(-scale, scale) is then added to the steering of whoever drives (clipped to
-    [-1, 1]), and the pedals stay the actor's. The states a
-    burst leads to (the road's edge, the grass, a car turned across the road) are labelled as
-    ``rule`` says, so the expert's recoveries from them join the aggregate, which a learner
-    that rarely leaves the road would otherwise never collect. Draws come from each episode's
-    ``rng``, so the bursts are the same for any num_envs."""
+    [-1, 1]), and the pedals stay the actor's. The states a burst leads to (the road's edge,
+    the grass, a car turned across the road) are labelled as ``rule`` says, so the expert's
+    recoveries from them join the aggregate, which a learner that rarely leaves the road
+    would otherwise never collect. The draws come from each episode's ``rng``, after the
+    rule's, so the bursts are the same for any num_envs."""
 
     def __init__(self, rule: Rule, rate: float, steps: int, scale: float) -> None:
         check_perturbation(rate, steps, scale)

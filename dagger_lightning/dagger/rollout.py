@@ -105,7 +105,7 @@ class EpisodeResult:
             those where its classes were the expert's, and the steps where it ran.
         expert_steps: the steps the expert drove.
         perturbed_steps: the steps whose steering a perturbation burst moved
-            (``methods.Perturbed``); they count as neither the expert's nor the learner's.
+            (``methods.Perturbed``); each is also the expert's or the learner's step.
         labelled_steps: the states the expert labelled (the record's length).
         wrong_way_steps: the steps the car spent on the road pointing against its direction
             (heading error above ``WRONG_WAY_HEADING``): after a spin, a frame of the road
@@ -489,25 +489,24 @@ def _observe(
     episode: _Episode, obs: np.ndarray, expert_action: np.ndarray, expert_acted: bool, labelled: bool, agrees,
     perturbed: bool, rec: _Recording,
 ) -> None:  # fmt: skip
-    """Keep what the episode needs of the state it is in, before the step. A perturbed step's
-    steering is neither the expert's nor the learner's, so it counts as neither's."""
+    """Keep what the episode needs of the state it is in, before the step. A perturbed step
+    counts as the step of whoever's steering the burst moved."""
     result = episode.result
-    learner_acted = not expert_acted and not perturbed
     if labelled:
         result.labelled_steps += 1
         if rec.keep_frames:
             episode.frames.append(np.array(obs))
             episode.expert.append(expert_action)
-            episode.learner.append(learner_acted)
+            episode.learner.append(not expert_acted)
             episode.steps.append(result.length)
     if episode.index < rec.video_episodes:
         episode.video.append(np.array(obs))
-    result.expert_steps += int(expert_acted and not perturbed)
+    result.expert_steps += int(expert_acted)
     result.perturbed_steps += int(perturbed)
     if agrees is not None:
         result.compared_steps += 1
         result.agreement_steps += int(agrees)
-        result.learner_steps += int(learner_acted)
+        result.learner_steps += int(not expert_acted)
 
 
 def _finish(episode: _Episode, info: dict, slot: int, terminated: bool, final_obs: np.ndarray,

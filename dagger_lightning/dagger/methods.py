@@ -86,7 +86,7 @@ class Step:
 class Rule:
     """One round's rule. ``episodes`` holds the slots' episodes (None for an idle slot);
     each has ``rng`` (its own draws), ``state`` (a dict the rule may keep per episode)
-    and ``result.length`` (the step)."""
+    and ``result`` (``result.length`` is the step)."""
 
     needs_learner = True
 
@@ -146,6 +146,7 @@ class Perturbed(Rule):
                 left, value = self.steps, float(episode.rng.uniform(-self.scale, self.scale))
             if left:
                 step.steering_offset[slot], left = value, left - 1
+                episode.result.perturbed_steps += 1
             episode.state["burst"] = (left, value)
         return step
 

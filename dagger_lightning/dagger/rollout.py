@@ -105,7 +105,7 @@ class EpisodeResult:
             those where its classes were the expert's, and the steps where it ran.
         expert_steps: the steps the expert drove.
         perturbed_steps: the steps whose steering a perturbation burst moved
-            (``methods.Perturbed``); each is also the expert's or the learner's step.
+            (``methods.Perturbed`` counts them); each is also the expert's or the learner's step.
         labelled_steps: the states the expert labelled (the record's length).
         wrong_way_steps: the steps the car spent on the road pointing against its direction
             (heading error above ``WRONG_WAY_HEADING``): after a spin, a frame of the road
@@ -479,18 +479,11 @@ def _executed_actions(
     return actions, agrees
 
 
-def _bursts(step: Step) -> np.ndarray:
-    """bool [n]: the slots whose steering a perturbation moves at this step."""
-    offset = step.steering_offset
-    return np.zeros(len(step.expert_acts), dtype=bool) if offset is None else offset != 0
-
-
 def _observe(
     episode: _Episode, obs: np.ndarray, expert_action: np.ndarray, expert_acted: bool, labelled: bool, agrees,
-    perturbed: bool, rec: _Recording,
+    rec: _Recording,
 ) -> None:  # fmt: skip
-    """Keep what the episode needs of the state it is in, before the step. A perturbed step
-    counts as the step of whoever's steering the burst moved."""
+    """Keep what the episode needs of the state it is in, before the step."""
     result = episode.result
     if labelled:
         result.labelled_steps += 1
@@ -502,7 +495,6 @@ def _observe(
     if episode.index < rec.video_episodes:
         episode.video.append(np.array(obs))
     result.expert_steps += int(expert_acted)
-    result.perturbed_steps += int(perturbed)
     if agrees is not None:
         result.compared_steps += 1
         result.agreement_steps += int(agrees)
@@ -660,12 +652,11 @@ class _Lane:
         step = rule.step(self.slots.episodes, self.obs, self.seen.track_error)
         actions, agrees = _executed_actions(step, self.seen.expert_actions, action_set, expert_transform)
         wrong_way = np.abs(self.seen.track_error[:, 1]) > WRONG_WAY_HEADING
-        burst = _bursts(step)
         for slot, episode in enumerate(self.slots.episodes):
             if episode is not None:
                 episode.result.wrong_way_steps += int(wrong_way[slot])
                 _observe(episode, self.obs[slot], self.seen.expert_actions[slot], step.expert_acts[slot],
-                         step.labelled[slot], None if agrees is None else agrees[slot], burst[slot], rec)  # fmt: skip
+                         step.labelled[slot], None if agrees is None else agrees[slot], rec)  # fmt: skip
         self.step, self.actions, self.in_flight = step, actions, True
         if self.asynchronous:
             with _workers_alive(self.envs):

@@ -241,6 +241,29 @@ def test_average_rounds_makes_the_last_rounds_mean_the_policy_across_a_kill_and_
     )
 
 
+def test_ema_policy_is_the_checkpoints_and_resumes_across_a_kill_as_the_uninterrupted_run(tmp_path):
+    from dagger_lightning.dagger.averaging import TRAINING_WEIGHTS
+    from dagger_lightning.models.base import load_policy
+
+    ema = ["--dagger.ema_decay", "0.9"]
+    killed, whole = tmp_path / "killed", tmp_path / "whole"
+    _killed_fit(killed, "train-batch:6", *ema)  # in round 1's training (round 0: 4 batches)
+    fit(killed, *ema, "--ckpt_path", "last")
+    fit(whole, *ema)
+    states = [torch.load(root / "checkpoints" / "last.ckpt", weights_only=True) for root in (killed, whole)]
+    for key in ("state_dict", TRAINING_WEIGHTS):
+        a, b = (state[key] for state in states)
+        assert a.keys() == b.keys() and all(torch.equal(a[k], b[k]) for k in a), key
+    policy, training = states[1]["state_dict"], states[1][TRAINING_WEIGHTS]
+    assert any(not torch.equal(policy[k], training[k]) for k in policy)  # the average is not the weights
+    history = [json.loads((root / "history.json").read_text()) for root in (killed, whole)]
+    assert history[0]["rounds"] == history[1]["rounds"] and history[1]["dagger"]["ema_decay"] == 0.9
+    best = torch.load(whole / "checkpoints" / "best.ckpt", weights_only=True)
+    assert TRAINING_WEIGHTS in best  # validated and kept as the average
+    loaded = load_policy(whole / "checkpoints" / "last.ckpt").state_dict()  # what evaluate drives
+    assert all(torch.equal(loaded[k], policy[k]) for k in policy)
+
+
 def test_same_seed_gives_the_same_run(run, tmp_path):
     # Killed while writing its first checkpoint (round 0's resume point): nothing half-written is left
     # under the checkpoint's name, no data was committed, and a fresh start then runs as usual.

@@ -32,6 +32,7 @@ import json
 import math
 import random
 import time
+from contextlib import nullcontext
 from pathlib import Path
 from typing import Any
 
@@ -41,6 +42,7 @@ import torch
 from lightning.pytorch.utilities import rank_zero_info
 
 from dagger_lightning.actions import STEERING_DECODES
+from dagger_lightning.dagger.averaging import TRAINING_WEIGHTS, WeightEMA, check_decay
 from dagger_lightning.dagger.methods import (
     ENSEMBLE_RATE,
     HG_DISTANCE,
@@ -187,6 +189,13 @@ class DAggerCallback(L.Callback):
         perturb_steps: a burst's length in steps (50 steps are one second).
         perturb_scale: a burst adds one offset drawn from U(-perturb_scale, perturb_scale)
             to the executed steering (clipped to [-1, 1]) for its steps.
+        ema_decay: in (0, 1): the policy is an exponential moving average of the weights
+            along the optimiser's path (``dagger/averaging.py``; 0.999 averages about the last
+            1000 steps, warmed up over the first): it drives the rollouts, is validated, and is
+            every checkpoint's ``state_dict``, while the optimiser goes on from its own weights.
+            0 (the default): the policy is the weights the round ends on. Rounds must warm-start
+            (no ``reinit_each_round`` or ``average_rounds``), under ``dagger``, ``hg-dagger`` or
+            ``ensemble-dagger``.
     """
 
     def __init__(
@@ -220,6 +229,7 @@ class DAggerCallback(L.Callback):
         perturb_rate: float = 0.0,
         perturb_steps: int = 10,
         perturb_scale: float = 1.0,
+        ema_decay: float = 0.0,
     ) -> None:
         super().__init__()
         _check_at_least(1, epochs_per_round=epochs_per_round, episodes_per_round=episodes_per_round,
@@ -288,6 +298,16 @@ class DAggerCallback(L.Callback):
         if perturb_rate:
             check_perturbation(perturb_rate, perturb_steps, perturb_scale)
         self.perturb_rate, self.perturb_steps, self.perturb_scale = float(perturb_rate), perturb_steps, perturb_scale
+        if ema_decay:
+            check_decay(ema_decay)
+            if reinit_each_round or average_rounds or self.method.name not in _DECODED_METHODS:
+                raise ValueError(
+                    "--dagger.ema_decay averages the weights of rounds that warm-start from each other, so it takes "
+                    "neither --dagger.reinit_each_round nor --dagger.average_rounds, and only --dagger.method "
+                    f"{', '.join(_DECODED_METHODS)} (got {self.method.name}); drop one of them."
+                )
+        self.ema_decay = float(ema_decay)
+        self.ema = WeightEMA(ema_decay) if ema_decay else None
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written
@@ -317,6 +337,8 @@ class DAggerCallback(L.Callback):
             "method_name": self.method.name,
             "labels": {str(k): v for k, v in self.labels.items()},
             "test_returns": {str(k): v for k, v in self.test_returns.items()},
+            "ema_decay": self.ema_decay,
+            "ema_updates": self.ema.updates if self.ema is not None else 0,
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -340,6 +362,32 @@ class DAggerCallback(L.Callback):
         self.method.load_state_dict(state_dict.get("method", {}))
         self.labels = {int(k): dict(v) for k, v in state_dict.get("labels", {}).items()}
         self.test_returns = {int(k): list(v) for k, v in state_dict.get("test_returns", {}).items()}
+        stored_decay = state_dict.get("ema_decay", 0.0)  # older checkpoints: no average
+        if stored_decay != self.ema_decay:
+            raise ValueError(
+                f"This run was trained with --dagger.ema_decay {stored_decay}; resume it with that value, "
+                f"not {self.ema_decay}."
+            )
+        if self.ema is not None:
+            self.ema.updates = state_dict["ema_updates"]
+
+    def on_save_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
+        # With ema_decay, the checkpoint's policy is the average and the optimiser's weights ride along.
+        if self.ema is not None and self.ema.average is not None:
+            checkpoint["state_dict"], checkpoint[TRAINING_WEIGHTS] = self.ema.policy_and_training(
+                checkpoint["state_dict"]
+            )
+
+    def on_load_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
+        # Lightning has loaded the state_dict (the average) into the module; the optimiser goes on from its own.
+        if TRAINING_WEIGHTS in checkpoint:
+            if self.ema is not None:
+                self.ema.load(checkpoint["state_dict"], pl_module)
+            pl_module.load_state_dict(checkpoint[TRAINING_WEIGHTS])
+
+    def _policy_weights(self, pl_module: L.LightningModule):
+        """The weights the run's policy is for the block: the average under ema_decay, else the module's own."""
+        return self.ema.swapped_in(pl_module) if self.ema is not None else nullcontext()
 
     # -- helpers -------------------------------------------------------------------
     @staticmethod
@@ -442,6 +490,7 @@ class DAggerCallback(L.Callback):
                 "selection_margin": self.selection_margin,
                 "validate_from": self.validate_from,
                 "average_rounds": self.average_rounds,
+                "ema_decay": self.ema_decay,
                 "collect_decode": (self.collect_decode or hparams.get("steering_decode"))
                 if reads_steering_classes(pl_module)
                 else None,  # fmt: skip
@@ -526,7 +575,17 @@ class DAggerCallback(L.Callback):
         random.seed(int(state[1]))
 
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, *args: Any) -> None:
+        if self.ema is not None:
+            self.ema.update(pl_module)
         crash_point("train-batch")
+
+    def on_validation_epoch_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self.ema is not None and self.ema.average is not None and not self.ema.swapped:  # the held-out loss too
+            self.ema.swap(pl_module)
+
+    def on_validation_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self.ema is not None and self.ema.swapped:
+            self.ema.swap(pl_module)
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._record_epoch(trainer)
@@ -543,13 +602,16 @@ class DAggerCallback(L.Callback):
            let the expert label every visited state, and append them: D_{i+1} = D_i + D;
            the loaders reload D_{i+1} before the next epoch. (Under ``--dagger.method``
            the method's rule says who drives and which states the expert labels.)
+
+        Under ``--dagger.ema_decay`` pi_i is the average of the weights along the optimiser's path.
         """
         if self.average_rounds and i >= self.rounds - self.average_rounds:
             trainer.save_checkpoint(self.checkpoint_dir(trainer) / ROUND_CHECKPOINT.format(i), weights_only=True)
             if i == self.rounds - 1:
                 self._average(trainer, pl_module)
         if i >= self.validate_from or self._averaged(i):
-            self._validate(trainer, pl_module, i)
+            with self._policy_weights(pl_module):
+                self._validate(trainer, pl_module, i)
         else:
             self._append_history(self._round_record(trainer, i))
         self._write_history(trainer, pl_module)  # before the rollouts, which a kill may cut short
@@ -579,7 +641,8 @@ class DAggerCallback(L.Callback):
                     resumed: bool = False) -> None:  # fmt: skip
         """Collect round ``round_index`` with pi_i (the weights trained on D so far), then, with
         ``reinit_each_round``, start the next training from fresh weights."""
-        self._collect(trainer, pl_module, round_index, resumed=resumed)
+        with self._policy_weights(pl_module):
+            self._collect(trainer, pl_module, round_index, resumed=resumed)
         if self.reinit_each_round and round_index > 0:
             self._reinitialise(trainer, pl_module, round_index)
             # From on_fit_start, Lightning then restores the checkpoint's optimiser state into the

@@ -6,8 +6,11 @@ the learner runs batched in the main process (``inference="main"``, ``EnvGroups`
 
 The learner acts every step (beta = 0); the expert labels every state. torch's threads
 are what ``fit`` and ``evaluate`` give the policy: one at num_envs 1 and in each env
-worker, and in the main-process setup the cores the workers leave. Episodes are capped so
-each measurement is short.
+worker, and in the main-process setup the cores the workers leave. Each measurement drives
+8 whole episodes (up to 1,000 steps), as a round's rollouts do. The default until 2026-12-24,
+4 episodes capped at 400 steps, was too short: the learner's trip to the workers at each
+rollout's start weighed on it, and FF read 1.23x from 1 to 2 envs where whole episodes gave
+1.93x, measured right after (docs/results/bench/2026-12-24.md).
 
 Then the idle slots: 3 expert-driven episodes in a vector env of 2 slots in this process,
 as a round's tail leaves slots without an episode. Before, such a slot was stepped on (the
@@ -27,7 +30,7 @@ The same command with one env (no worker: the episodes run in the main process),
 the test suite's two workers run them: with the forkserver started regardless (before) and with
 none (now, since ``launch`` reads ``--num_envs 1``), the seconds until both have ended.
 
-    python bench/rollouts.py [--steps 400] [--episodes 4] [--pairs 3]
+    python bench/rollouts.py [--steps 1000] [--episodes 8] [--pairs 2]
 """
 
 from __future__ import annotations
@@ -80,7 +83,7 @@ def measure_architecture(name: str, steps: int, episodes: int, pairs: int) -> di
     return speeds
 
 
-def measure(steps: int = 400, episodes: int = 4, pairs: int = 3) -> dict[str, dict[str, list[float]]]:
+def measure(steps: int = 1000, episodes: int = 8, pairs: int = 2) -> dict[str, dict[str, list[float]]]:
     """Steps/s per architecture and setup (``SETUPS``), one figure per round of the setups."""
     return {name: measure_architecture(name, steps, episodes, pairs) for name in ARCHITECTURES}
 
@@ -230,9 +233,9 @@ def _ratios(pairs) -> tuple[float, float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
-    parser.add_argument("--steps", type=int, default=400, help="step cap per episode")
-    parser.add_argument("--episodes", type=int, default=4, help="episodes per measurement")
-    parser.add_argument("--pairs", type=int, default=3, help="rounds of the setups, in turn")
+    parser.add_argument("--steps", type=int, default=1000, help="step cap per episode")
+    parser.add_argument("--episodes", type=int, default=8, help="episodes per measurement")
+    parser.add_argument("--pairs", type=int, default=2, help="rounds of the setups, in turn")
     parser.add_argument("--start_only", choices=("spawn", "forkserver"), help=argparse.SUPPRESS)
     parser.add_argument("--launch_only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -250,7 +253,7 @@ def main() -> None:
         median, low, high = scaling(speeds)
         cells = " ".join(f"{statistics.median(speeds[label]):>19.0f}" for label in labels)
         print(f"{name:<20} {cells} {f'{median:.2f}x ({low:.2f}-{high:.2f})':>20}")
-    label, value = idle_row(idle_slots(args.steps, args.pairs))
+    label, value = idle_row(idle_slots(pairs=args.pairs))
     print(f"{label}: {value}")
     for label, value in start_rows(worker_starts(args.pairs)):
         print(f"{label}: {value}")

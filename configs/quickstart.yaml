@@ -52,6 +52,11 @@
 # 3m18s-4m51s, test seeds 880.8 +- 45.9 with 23 of 320 under 700 (seeds 17 and 22 collapsed). Steering bursts in the
 # rollouts (--dagger.perturb_rate 0.002 --dagger.perturb_steps 10) lost on 60 dev tracks per seed: 63 of 480 under 700
 # against 31 (robust.md, "Session of 2026-12-24 09:52 UTC").
+# A third of the learning rate (2026-12-24 12:31-14:47 UTC, the same CPU, fresh seeds 23-30, a rule written before the
+# fits; `... run_recipe.sh quickstart-lr3e-4 S --model.lr 3e-4` against `quickstart-lr1e-3 S`): on 60 dev tracks per seed
+# 919.3 +- 7.0 with 2 of 480 under 700 against 904.7 +- 40.3 with 11 at 1e-3, fits of 3m44s-4m47s; an EMA of the
+# weights (--dagger.ema_decay 0.999, the third arm) lost, 12 of 360 against 10 (robust.md, "Session of 2026-12-24 12:30
+# UTC").
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).
@@ -59,7 +64,7 @@ model:
   class_path: dagger_lightning.models.FeedForwardPolicy
   init_args:
     input_size: 48
-    lr: 0.001
+    lr: 0.0003  # 1e-3 until 2026-12-24: on fresh seeds 23-30, 2 of 480 development episodes under 700 against 11 (robust.md)
     steering_buckets: 11
     gas: 0.5
     brake: 0.4

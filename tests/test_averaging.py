@@ -58,7 +58,7 @@ def test_the_swap_puts_the_average_in_and_gives_the_weights_back_exactly():
         assert _states_equal(net.state_dict(), average) and ema.swapped
         with pytest.raises(RuntimeError, match="cannot be updated while it is swapped"):
             ema.update(net)
-        policy, training = ema.policy_and_training(net.state_dict())
+        policy, training = ({k: v.clone() for k, v in st.items()} for st in ema.policy_and_training(net.state_dict()))
     assert _states_equal(net.state_dict(), trained) and _states_equal(ema.average, average)
     assert _states_equal(policy, average) and _states_equal(training, trained)
     assert _states_equal(ema.policy_and_training(net.state_dict())[0], average)  # the same, unswapped
@@ -101,7 +101,7 @@ def test_the_rollouts_and_checkpoints_hold_the_average_and_the_optimiser_keeps_i
     assert not _states_equal(trained, average)
     driven = []  # the weights each rollout drove with
     monkeypatch.setattr(callback_module, "rollout", lambda *args, **kwargs: driven.append(
-        {k: v.clone() for k, v in policy.state_dict().items()}) or [])  # fmt: skip
+        {k: v.clone() for k, v in policy.state_dict().items()}) or [SimpleNamespace(video=None)])  # fmt: skip
     monkeypatch.setattr(callback, "_log_collection", lambda *args: None)
     monkeypatch.setattr(callback, "_log_media", lambda *args: None)
     monkeypatch.setattr(callback, "_write_history", lambda *args: None)
@@ -111,8 +111,6 @@ def test_the_rollouts_and_checkpoints_hold_the_average_and_the_optimiser_keeps_i
     trainer = _trainer(tmp_path)
     trainer.save_checkpoint = lambda *args, **kwargs: saved.append(_checkpoint(callback, policy))
     callback._next_round(trainer, policy, 1)  # the resume point, then the collection
-    monkeypatch.setattr(callback_module, "rollout", lambda *args, **kwargs: driven.append(
-        {k: v.clone() for k, v in policy.state_dict().items()}) or [SimpleNamespace(video=None)])  # fmt: skip
     callback.end_of_round(trainer, policy, 0)  # round 0 validated (validate_from 0): best.ckpt
     assert len(driven) == 2 and all(_states_equal(state, average) for state in driven)
     assert _states_equal(policy.state_dict(), trained)  # the optimiser's weights are back
@@ -134,6 +132,7 @@ def test_the_rollouts_and_checkpoints_hold_the_average_and_the_optimiser_keeps_i
 
 
 def _checkpoint(callback, policy):
-    checkpoint = {"state_dict": {k: v.clone() for k, v in policy.state_dict().items()}}
+    """What a checkpoint written now holds (copied, as torch.save writes it before the weights move)."""
+    checkpoint = {"state_dict": policy.state_dict()}
     callback.on_save_checkpoint(None, policy, checkpoint)
-    return checkpoint
+    return {key: {k: v.clone() for k, v in state.items()} for key, state in checkpoint.items()}

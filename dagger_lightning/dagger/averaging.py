@@ -90,11 +90,10 @@ class WeightEMA:
         self.swapped = not self.swapped
 
     def policy_and_training(self, module_state: dict[str, torch.Tensor]):
-        """The average's and the optimiser's weights, as copies, given the module's ``state_dict`` now."""
+        """The average's and the optimiser's weights, given the module's ``state_dict`` now: the tensors
+        themselves, not copies, as Lightning's checkpoint holds the module's (it is written before they move)."""
         assert self.average is not None
-        average = {name: tensor.clone() for name, tensor in self.average.items()}
-        module = {name: tensor.clone() for name, tensor in module_state.items()}
-        return (module, average) if self.swapped else (average, module)
+        return (module_state, self.average) if self.swapped else (self.average, module_state)
 
     def load(self, policy: dict[str, torch.Tensor], module: nn.Module) -> None:
         """The average from a checkpoint's ``state_dict``, on the module's devices."""

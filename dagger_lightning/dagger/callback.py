@@ -42,7 +42,7 @@ import torch
 from lightning.pytorch.utilities import rank_zero_info
 
 from dagger_lightning.actions import STEERING_DECODES
-from dagger_lightning.dagger.averaging import TRAINING_WEIGHTS, WeightEMA, check_decay
+from dagger_lightning.dagger.averaging import TRAINING_WEIGHTS, WeightEMA
 from dagger_lightning.dagger.methods import (
     ENSEMBLE_RATE,
     HG_DISTANCE,
@@ -298,16 +298,14 @@ class DAggerCallback(L.Callback):
         if perturb_rate:
             check_perturbation(perturb_rate, perturb_steps, perturb_scale)
         self.perturb_rate, self.perturb_steps, self.perturb_scale = float(perturb_rate), perturb_steps, perturb_scale
-        if ema_decay:
-            check_decay(ema_decay)
+        self.ema = WeightEMA(ema_decay) if ema_decay else None  # checks the decay
+        if self.ema is not None:
             if reinit_each_round or average_rounds or self.method.name not in _DECODED_METHODS:
                 raise ValueError(
                     "--dagger.ema_decay averages the weights of rounds that warm-start from each other, so it takes "
                     "neither --dagger.reinit_each_round nor --dagger.average_rounds, and only --dagger.method "
                     f"{', '.join(_DECODED_METHODS)} (got {self.method.name}); drop one of them."
                 )
-        self.ema_decay = float(ema_decay)
-        self.ema = WeightEMA(ema_decay) if ema_decay else None
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written
@@ -321,6 +319,10 @@ class DAggerCallback(L.Callback):
         self.test_returns: dict[int, list[float]] = {}  # per round, with test_episodes
         self._fresh_optimiser_after_restore = False  # see _next_round
         self._envs = None
+
+    @property
+    def ema_decay(self) -> float:
+        return self.ema.decay if self.ema is not None else 0.0
 
     # -- state ---------------------------------------------------------------------
     def state_dict(self) -> dict[str, Any]:

@@ -402,7 +402,8 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
 
     fit(tmp_path, "--dagger.palette", "[normal, random]", "--model.augment", "[netrand, shift]",
         "--model.normalize", "frame", "--dagger.episodes_per_round", "3",
-        "--dagger.collect_decode", "argmax", "--dagger.selection_margin", "2000")  # fmt: skip
+        "--dagger.collect_decode", "argmax", "--dagger.selection_margin", "2000",
+        "--dagger.lr_schedule", "cosine", *TWO_EPOCHS)  # fmt: skip
     store = AggregateStore(tmp_path / "data")
     meta = np.concatenate([m for _, m in store.open()])
     drawn = {int(s): p.decode() for s, p in zip(meta["seed"], meta["palette"])}
@@ -414,6 +415,9 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
         assert {"return_normal", "return_random", "selection_score"} <= set(record)
         assert record["selection_score"] == pytest.approx((record["return_normal"] + record["return_random"]) / 2)
     assert history["hparams"]["augment"] == ["netrand", "shift"]
+    rates = [e["lr"] for e in history["epochs"]]  # each round's two epochs: down the cosine, then restarted
+    assert history["dagger"]["lr_schedule"] == "cosine" and len(rates) == 4
+    assert history["hparams"]["lr"] > rates[0] > rates[1] and rates[1] < rates[2] and rates[2] > rates[3]
     assert history["dagger"]["collect_decode"] == "argmax" and history["hparams"]["steering_decode"] == "expected"
     # A margin wider than any return's range: every round replaces best.ckpt, so it holds the last round.
     assert [r["selected_round"] for r in history["rounds"]] == [r["round"] for r in history["rounds"]]

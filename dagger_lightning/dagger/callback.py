@@ -53,7 +53,7 @@ from dagger_lightning.dagger.methods import (
     make_method,
 )
 from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
-from dagger_lightning.dagger.schedules import BetaSchedule
+from dagger_lightning.dagger.schedules import BetaSchedule, check_lr_schedule, round_lr_factor
 from dagger_lightning.data.datamodule import AggregatedDataModule
 from dagger_lightning.envs import MAX_EPISODE_STEPS
 from dagger_lightning.envs.palettes import check_palettes
@@ -196,6 +196,11 @@ class DAggerCallback(L.Callback):
             0 (the default): the policy is the weights the round ends on. Rounds must warm-start
             (no ``reinit_each_round`` or ``average_rounds``), under ``dagger``, ``hg-dagger`` or
             ``ensemble-dagger``.
+        lr_schedule: the learning rate within each round: ``constant`` (the default:
+            ``--model.lr`` throughout) or ``cosine`` (from ``--model.lr`` down a half cosine
+            towards 0 over the round's optimiser steps, restarting every round;
+            ``schedules.round_lr_factor``). A function of the epoch and batch only, so a
+            resumed fit steps as the uninterrupted one.
     """
 
     def __init__(
@@ -230,6 +235,7 @@ class DAggerCallback(L.Callback):
         perturb_steps: int = 10,
         perturb_scale: float = 1.0,
         ema_decay: float = 0.0,
+        lr_schedule: str = "constant",
     ) -> None:
         super().__init__()
         _check_at_least(1, epochs_per_round=epochs_per_round, episodes_per_round=episodes_per_round,
@@ -306,6 +312,7 @@ class DAggerCallback(L.Callback):
                     "neither --dagger.reinit_each_round nor --dagger.average_rounds, and only --dagger.method "
                     f"{', '.join(_DECODED_METHODS)} (got {self.method.name}); drop one of them."
                 )
+        self.lr_schedule = check_lr_schedule(lr_schedule)
         # Resumable state.
         self.collected_rounds = 0
         self.collecting: int | None = None  # the round whose resume point is written
@@ -341,6 +348,7 @@ class DAggerCallback(L.Callback):
             "test_returns": {str(k): v for k, v in self.test_returns.items()},
             "ema_decay": self.ema_decay,
             "ema_updates": self.ema.updates if self.ema is not None else 0,
+            "lr_schedule": self.lr_schedule,
         }
 
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
@@ -372,6 +380,13 @@ class DAggerCallback(L.Callback):
             )
         if self.ema is not None:
             self.ema.updates = state_dict["ema_updates"]
+        # The optimiser's restored learning rate is the schedule's last, so another schedule would go on from it.
+        stored_schedule = state_dict.get("lr_schedule", "constant")
+        if stored_schedule != self.lr_schedule:
+            raise ValueError(
+                f"This run was trained with --dagger.lr_schedule {stored_schedule}; resume it with that schedule, "
+                f"not {self.lr_schedule}."
+            )
 
     def on_save_checkpoint(self, trainer: L.Trainer, pl_module: L.LightningModule, checkpoint: dict[str, Any]) -> None:
         # With ema_decay, the checkpoint's policy is the average and the optimiser's weights ride along.
@@ -493,6 +508,7 @@ class DAggerCallback(L.Callback):
                 "validate_from": self.validate_from,
                 "average_rounds": self.average_rounds,
                 "ema_decay": self.ema_decay,
+                "lr_schedule": self.lr_schedule,
                 "collect_decode": (self.collect_decode or hparams.get("steering_decode"))
                 if reads_steering_classes(pl_module)
                 else None,  # fmt: skip
@@ -576,6 +592,17 @@ class DAggerCallback(L.Callback):
         np.random.seed(int(state[1]))
         random.seed(int(state[1]))
 
+    def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch: Any,
+                             batch_idx: int) -> None:  # fmt: skip
+        if self.lr_schedule == "constant":
+            return
+        batches = trainer.num_training_batches
+        step = (trainer.current_epoch % self.epochs_per_round) * batches + batch_idx
+        factor = round_lr_factor(self.lr_schedule, step, self.epochs_per_round * batches)
+        for optimizer in trainer.optimizers:
+            for group in optimizer.param_groups:
+                group["lr"] = group.setdefault("initial_lr", group["lr"]) * factor
+
     def on_train_batch_end(self, trainer: L.Trainer, pl_module: L.LightningModule, *args: Any) -> None:
         if self.ema is not None:
             self.ema.update(pl_module)
@@ -634,6 +661,8 @@ class DAggerCallback(L.Callback):
     def _record_epoch(self, trainer: L.Trainer) -> None:
         epoch = trainer.current_epoch
         record = {"epoch": float(epoch), "round": float(epoch // self.epochs_per_round)}
+        if trainer.optimizers:  # the rate of the epoch's last step (--dagger.lr_schedule)
+            record["lr"] = float(trainer.optimizers[0].param_groups[0]["lr"])
         for key, name in _EPOCH_METRICS.items():
             if key in trainer.callback_metrics:
                 record[name] = float(trainer.callback_metrics[key])

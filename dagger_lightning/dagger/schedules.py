@@ -2,11 +2,13 @@
 
 Round 0 is the first collection (an untrained learner); ``first-round-only`` is
 the schedule Ross et al. found best in practice (beta_0 = 1, then 0), and
-``constant`` with beta = 1 is behaviour cloning.
+``constant`` with beta = 1 is behaviour cloning. And the learning rate's schedule within
+each round (``--dagger.lr_schedule``).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 SCHEDULES = ("constant", "linear", "exponential", "first-round-only")
@@ -47,3 +49,24 @@ class BetaSchedule:
         if self.name == "exponential":
             return self.decay**round_index
         return 1.0 if round_index == 0 else 0.0
+
+
+LR_SCHEDULES = ("constant", "cosine")
+
+
+def check_lr_schedule(name: str) -> str:
+    if name not in LR_SCHEDULES:
+        raise ValueError(f"Unknown --dagger.lr_schedule {name!r}; valid: {', '.join(LR_SCHEDULES)}.")
+    return name
+
+
+def round_lr_factor(name: str, step: int, steps: int) -> float:
+    """The share of ``--model.lr`` at optimiser step ``step`` of a round's ``steps``.
+
+    ``constant``: 1 throughout. ``cosine``: a half cosine from 1 at the round's first step
+    down towards 0 at its end, restarted every round (SGDR, Loshchilov & Hutter, ICLR 2017),
+    so each round ends on annealed weights instead of one noisy point of a constant step.
+    """
+    if name == "constant":
+        return 1.0
+    return 0.5 * (1.0 + math.cos(math.pi * min(step, steps) / max(steps, 1)))

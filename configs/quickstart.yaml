@@ -56,7 +56,9 @@
 # fits; `... run_recipe.sh quickstart-lr3e-4 S --model.lr 3e-4` against `quickstart-lr1e-3 S`): on 60 dev tracks per seed
 # 919.3 +- 7.0 with 2 of 480 under 700 against 904.7 +- 40.3 with 11 at 1e-3, fits of 3m44s-4m47s; an EMA of the
 # weights (--dagger.ema_decay 0.999, the third arm) lost, 12 of 360 against 10 (robust.md, "Session of 2026-12-24 12:30
-# UTC").
+# UTC"). Against it (2026-12-24 15:54-17:35 UTC, the same CPU and seeds, a rule written before the fits, 110 dev tracks
+# per seed, `python docs/results/robust/dev110.py quickstart-lr3e-4 quickstart-cosine quickstart-lr1.5e-4 --seeds 23-30`):
+# --dagger.lr_schedule cosine 10 of 880 under 700 and lr 1.5e-4 12 of 660, against this file's 5: both lost.
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

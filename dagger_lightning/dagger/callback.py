@@ -594,6 +594,8 @@ class DAggerCallback(L.Callback):
 
     def on_train_batch_start(self, trainer: L.Trainer, pl_module: L.LightningModule, batch: Any,
                              batch_idx: int) -> None:  # fmt: skip
+        # Set here rather than by a torch LR scheduler: a round's step count grows with D, and only
+        # this callback knows where rounds begin. torch's own schedulers keep the base in "initial_lr" too.
         if self.lr_schedule == "constant":
             return
         batches = trainer.num_training_batches

@@ -69,4 +69,4 @@ def round_lr_factor(name: str, step: int, steps: int) -> float:
     """
     if name == "constant":
         return 1.0
-    return 0.5 * (1.0 + math.cos(math.pi * min(step, steps) / max(steps, 1)))
+    return 0.5 * (1.0 + math.cos(math.pi * step / steps))

@@ -12,15 +12,13 @@ Under the table: per arm, the mean ± std (ddof 1) of the seed means, episodes u
 
 import argparse
 import json
-from pathlib import Path
 
 import numpy as np
+from ablations import FLOOR, HERE
 
 from dagger_lightning.evaluation import intervals
 
-HERE = Path(__file__).parent
 FILES = ("dev60_best_normal.json", "dev_best_normal_900060.json")
-FLOOR = 700.0
 
 
 def episodes(arm: str, seed: int) -> list[dict] | None:
@@ -53,8 +51,8 @@ def main() -> None:
                 continue
             rounds = [r for r in json.loads((HERE / arm / f"seed{seed}" / "history.json").read_text())["rounds"]
                       if "return_mean" in r]  # fmt: skip
+            returns[arm][seed] = found
             values = np.array([e["return"] for e in found])
-            returns[arm][seed] = (values, found)
             laps = sum(e["lap_finished"] for e in found)
             validated = " / ".join(f"{r['return_mean']:.1f}" for r in rounds)
             cells.append(f"{validated}, r{int(rounds[-1]['selected_round'])}")
@@ -64,8 +62,8 @@ def main() -> None:
     for arm, runs in returns.items():
         if not runs:
             continue
-        means = np.array([v.mean() for v, _ in runs.values()])
-        found = [e for _, eps in runs.values() for e in eps]
+        means = np.array([np.mean([e["return"] for e in eps]) for eps in runs.values()])
+        found = [e for eps in runs.values() for e in eps]
         under = sum(e["return"] < FLOOR for e in found)
         stalls = sum(e.get("stalled_steps", 0) >= 50 for e in found)
         laps = sum(e["lap_finished"] for e in found)
@@ -76,7 +74,8 @@ def main() -> None:
         first = returns[args.arms[0]]
         for arm in args.arms[1:]:
             shared = sorted(set(first) & set(returns[arm]))
-            diff = intervals.difference([first[s][0] for s in shared], [returns[arm][s][0] for s in shared])
+            x, y = ([[e["return"] for e in runs[s]] for s in shared] for runs in (first, returns[arm]))
+            diff = intervals.difference(x, y)
             print(f"{args.arms[0]} - {arm} on seeds {shared}: {diff}")
 
 

@@ -59,6 +59,9 @@
 # UTC"). Against it (2026-12-24 15:54-17:35 UTC, the same CPU and seeds, a rule written before the fits, 110 dev tracks
 # per seed, `python docs/results/robust/dev110.py quickstart-lr3e-4 quickstart-cosine quickstart-lr1.5e-4 --seeds 23-30`):
 # --dagger.lr_schedule cosine 10 of 880 under 700 and lr 1.5e-4 12 of 660, against this file's 5: both lost.
+# Then (2026-12-24 18:18-20:23 UTC, the same CPU and seeds, a rule written before the fits): 30 validation tracks
+# (--dagger.validation_episodes 30) kept the same weights on six seeds of eight and drove the same 5 of 880 under 700
+# (fits of 340-515 s); 15 episodes a round 9 of 660 against 5, fits of 355-653 s: both lost (robust.md).
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

@@ -1,11 +1,14 @@
 """DAggerCallback's settings: palette lists and the collection decode checked in one sentence, env workers
-sized to the cores."""
+sized to the cores; and its warning before a fit's rounds could fill the disk."""
+
+import warnings
 
 import pytest
 import torch
 
 from dagger_lightning.dagger import rollout as rollout_module
 from dagger_lightning.dagger.callback import DAggerCallback, replaces_best
+from dagger_lightning.data import META_DTYPE
 from dagger_lightning.evaluation import evaluate as evaluate_module
 
 
@@ -222,3 +225,28 @@ def test_rounds_before_validate_from_are_recorded_but_not_validated(tmp_path, mo
         DAggerCallback(rounds=3, validate_from=3)
     with pytest.raises(ValueError, match="validate_from must be at least 0, got -1"):
         DAggerCallback(validate_from=-1)
+
+
+def test_a_fit_warns_once_when_its_rounds_could_fill_the_disk(tmp_path, monkeypatch):
+    from dagger_lightning.data import AggregateStore
+    from dagger_lightning.data.store import bytes_bound
+
+    store = AggregateStore(tmp_path / "data")
+    callback = DAggerCallback(rounds=7, episodes_per_round=10)
+    # Rounds 3-6 left, round 3 with 4 episodes still to drive: 34 episodes of at most 1000 states.
+    need = bytes_bound(34, 1000, (96, 96, 3))
+    assert need == 34 * (1000 * (96 * 96 * 3 + META_DTYPE.itemsize) + 96 * 96 * 3)
+    monkeypatch.setattr(AggregateStore, "free_bytes", lambda self: need)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        callback._warn_if_the_disk_runs_short(store, 3, 4)  # room enough: silent
+    monkeypatch.setattr(AggregateStore, "free_bytes", lambda self: need - 1)
+    with pytest.warns(
+        UserWarning,
+        match=r"DAgger rounds 3-6 may write up to 0\.94 GB of states to '.*data', and "
+        r"0\.94 GB is free there: if the disk fills, the fit stops with everything written kept",
+    ):
+        callback._warn_if_the_disk_runs_short(store, 3, 4)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        callback._warn_if_the_disk_runs_short(store, 4, 10)  # once a fit

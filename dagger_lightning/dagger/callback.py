@@ -39,7 +39,7 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
-from lightning.pytorch.utilities import rank_zero_info
+from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 
 from dagger_lightning.actions import STEERING_DECODES
 from dagger_lightning.dagger.averaging import TRAINING_WEIGHTS, WeightEMA
@@ -55,7 +55,8 @@ from dagger_lightning.dagger.methods import (
 from dagger_lightning.dagger.rollout import default_num_envs, make_vector_env, rollout, summarise
 from dagger_lightning.dagger.schedules import BetaSchedule, check_lr_schedule, round_lr_factor
 from dagger_lightning.data.datamodule import AggregatedDataModule
-from dagger_lightning.envs import MAX_EPISODE_STEPS
+from dagger_lightning.data.store import bytes_bound
+from dagger_lightning.envs import FRAME_SHAPE, MAX_EPISODE_STEPS
 from dagger_lightning.envs.palettes import check_palettes
 from dagger_lightning.faults import crash_point
 from dagger_lightning.models.base import (
@@ -325,6 +326,7 @@ class DAggerCallback(L.Callback):
         self.labels: dict[int, dict[str, int]] = {}  # per round: labels added, steps the expert drove
         self.test_returns: dict[int, list[float]] = {}  # per round, with test_episodes
         self._fresh_optimiser_after_restore = False  # see _next_round
+        self._disk_warned = False  # see _warn_if_the_disk_runs_short
         self._envs = None
 
     @property
@@ -714,6 +716,7 @@ class DAggerCallback(L.Callback):
             if len(todo) < len(seeds):
                 rank_zero_info(f"DAgger round {round_index}: {len(seeds) - len(todo)} episodes kept from before "
                                "the crash.")  # fmt: skip
+            self._warn_if_the_disk_runs_short(store, round_index, len(todo))
 
         def commit(position: int, result) -> None:
             if result.record is not None:  # None: a gated method labelled nothing in the episode
@@ -741,6 +744,23 @@ class DAggerCallback(L.Callback):
         self.collecting = None
         self.timings["rollout_s"] += time.perf_counter() - start
         self._log_collection(trainer, round_index, beta, shards, results)
+
+    def _warn_if_the_disk_runs_short(self, store, round_index: int, episodes: int) -> None:
+        """Warn once a fit when the rounds left to collect (``episodes`` of this round, then every
+        later round's) could write more states than the store's disk has free. A full disk stops the
+        fit with its data intact, but perhaps hours in; the warning comes while there is time to act."""
+        if self._disk_warned:
+            return
+        later = (self.rounds - round_index - 1) * self.episodes_per_round
+        need = bytes_bound(episodes + later, self.max_episode_steps, FRAME_SHAPE)
+        free = store.free_bytes()
+        if need > free:
+            self._disk_warned = True
+            rank_zero_warn(
+                f"DAgger rounds {round_index}-{self.rounds - 1} may write up to {need / 1e9:.2f} GB of states to "
+                f"{str(store.root)!r}, and {free / 1e9:.2f} GB is free there: if the disk fills, the fit stops with "
+                "everything written kept, and `fit --ckpt_path last` goes on once space is freed."
+            )
 
     def _collection_rule(self, round_index: int, beta: float, pl_module, store):
         """The method's rule for the round's training rollouts, with steering bursts if asked for."""

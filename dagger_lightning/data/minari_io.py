@@ -33,10 +33,9 @@ import numpy as np
 from dagger_lightning import __version__
 from dagger_lightning.actions import ActionSet
 from dagger_lightning.data.store import AggregateStore, EpisodeRecord, StoredEpisode
-from dagger_lightning.envs.car_racing import ENV_ID
+from dagger_lightning.envs.car_racing import ENV_ID, FRAME_SHAPE
 from dagger_lightning.runfolder import DATA_DIRNAME, HISTORY_FILE, RunLock
 
-FRAME_SHAPE = (96, 96, 3)
 ACTION_LOW = (-1.0, 0.0, 0.0)
 ACTION_HIGH = (1.0, 1.0, 1.0)
 IMPORTED_PALETTE = "minari"  # the palette column of imported episodes that name none

@@ -26,6 +26,7 @@ from __future__ import annotations
 import hashlib
 import json
 import re
+import shutil
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,6 +58,13 @@ _MANIFEST = re.compile(r"manifest-rank(\d+)\.json$")
 
 class DataIntegrityError(RuntimeError):
     """A data file is missing, truncated or altered."""
+
+
+def bytes_bound(episodes: int, max_steps: int, frame_shape: tuple[int, ...]) -> int:
+    """The most bytes ``episodes`` stored episodes of at most ``max_steps`` states can take: each
+    state's uint8 frame and metadata row, and each episode's final frame (manifests aside)."""
+    frame = int(np.prod(frame_shape))
+    return episodes * (max_steps * (frame + META_DTYPE.itemsize) + frame)
 
 
 @dataclass(frozen=True)
@@ -192,6 +200,10 @@ class AggregateStore:
         self.root.mkdir(parents=True, exist_ok=True)
         self.action_set = action_set
         self._verified: set[str] = set()
+
+    def free_bytes(self) -> int:
+        """Bytes free on the disk that holds the store."""
+        return shutil.disk_usage(self.root).free
 
     # -- manifest ----------------------------------------------------------------
     def _manifest_path(self, rank: int) -> Path:

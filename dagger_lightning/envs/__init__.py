@@ -2,6 +2,7 @@
 
 from dagger_lightning.envs.car_racing import (
     ENV_ID,
+    FRAME_SHAPE,
     MAX_EPISODE_STEPS,
     PaletteCarRacing,
     make_env,
@@ -16,6 +17,7 @@ from dagger_lightning.envs.palettes import (
 
 __all__ = [
     "ENV_ID",
+    "FRAME_SHAPE",
     "MAX_EPISODE_STEPS",
     "PALETTES",
     "PALETTE_NAMES",

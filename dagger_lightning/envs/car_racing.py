@@ -27,6 +27,7 @@ from dagger_lightning.envs.palettes import (
 ENV_ID = "DaggerLightning/CarRacing-v0"
 # gymnasium registers CarRacing-v3 with max_episode_steps=1000.
 MAX_EPISODE_STEPS = 1000
+FRAME_SHAPE = (STATE_H, STATE_W, 3)  # an observation: uint8 RGB
 # Salt that separates the palette generator's stream from the track's; any
 # fixed value does, it only has to stay the same so a seed keeps its colours.
 _PALETTE_SEED_SALT = 0x9A1E77E
@@ -78,7 +79,7 @@ class PaletteCarRacing(FastRenderMixin, CarRacing):
         self.render_observations = render_observations
         self._palette_rng = np.random.default_rng()
         self._mixture_rng = np.random.default_rng()
-        self._blank_frame = np.zeros((STATE_H, STATE_W, 3), dtype=np.uint8)
+        self._blank_frame = np.zeros(FRAME_SHAPE, dtype=np.uint8)
         super().__init__(
             render_mode=render_mode,
             verbose=verbose,

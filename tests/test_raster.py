@@ -3,6 +3,7 @@
 import numpy as np
 import pygame
 import pytest
+from numba import njit
 from pygame import gfxdraw
 
 from dagger_lightning.envs import raster
@@ -50,14 +51,13 @@ def test_polygons_match_gfxdraw(seed):
     rng = np.random.default_rng(seed)
     reference = _noise_surface(rng)
     ours = reference.copy()
-    shifts = raster.channel_shifts(ours)
     pixels = pygame.surfarray.pixels2d(ours).T
     for quad in _random_quads(rng, 300):
         color = tuple(int(c) for c in rng.integers(0, 256, size=3))
         points = quad.tolist()
         gfxdraw.aapolygon(reference, points, color)
         gfxdraw.filled_polygon(reference, points, color)
-        raster.draw_polygon(pixels, quad, ours.map_rgb(color), shifts)
+        raster.draw_polygon(pixels, quad, ours.map_rgb(color))
     expected = pygame.surfarray.pixels2d(reference).T
     differing = np.argwhere(pixels != expected)
     assert len(differing) == 0, f"{len(differing)} pixels differ, first at (y, x) = {differing[:3].tolist()}"
@@ -67,18 +67,17 @@ def test_flipped_drawing_is_the_flip_of_the_drawing():
     """``flip`` writes every pixel, blends included, where a top-to-bottom flip would put it."""
     rng = np.random.default_rng(11)
     upright = _noise_surface(rng)
-    shifts = raster.channel_shifts(upright)
     pixels = pygame.surfarray.pixels2d(upright).T
     flipped = np.ascontiguousarray(pixels[::-1])
     for quad in _random_quads(rng, 300):
         color = upright.map_rgb(tuple(int(c) for c in rng.integers(0, 256, size=3)))
-        raster.draw_polygon(pixels, quad, color, shifts)
-        raster.draw_polygon(flipped, quad, color, shifts, True)
+        raster.draw_polygon(pixels, quad, color)
+        raster.draw_polygon(flipped, quad, color, True)
     np.testing.assert_array_equal(flipped, pixels[::-1])
 
 
 def test_blend_matches_sdl_gfx_unsigned_arithmetic():
-    """The signed per-channel formula in ``_put_pixel`` equals SDL_gfx's uint32 one, for every value."""
+    """The signed per-channel formula ``_blend`` documents equals SDL_gfx's uint32 one, for every value."""
     c, d = (a.ravel().astype(np.uint64) for a in np.meshgrid(np.arange(256), np.arange(256), indexing="ij"))
     u32 = np.uint64(0xFFFFFFFF)
     for shift in map(np.uint64, (0, 8, 16)):
@@ -90,6 +89,40 @@ def test_blend_matches_sdl_gfx_unsigned_arithmetic():
             sdl = ((ds + ((step << shift) & u32)) & mask) >> shift
             signed = d.astype(np.int64) + (((c.astype(np.int64) - d.astype(np.int64)) * int(alpha)) >> 8)
             assert np.array_equal(sdl.astype(np.int64), signed), f"shift {shift}, alpha {alpha}"
+
+
+@njit
+def _blended_all(spread_colors, dests):
+    """``raster._blend`` of every colour over every destination pixel at every alpha."""
+    out = np.empty((256, spread_colors.shape[0], dests.shape[0]), np.uint32)
+    pix = np.empty((1, 1), np.uint32)
+    for alpha in range(256):
+        for i in range(spread_colors.shape[0]):
+            for j in range(dests.shape[0]):
+                pix[0, 0] = dests[j]
+                raster._blend(pix, 0, 0, spread_colors[i], alpha)
+                out[alpha, i, j] = pix[0, 0]
+    return out
+
+
+def test_blend_computes_the_signed_formula_in_every_channel_at_once():
+    """``_blend``'s one int64 holds all three channels: every channel value over every other, at every
+    alpha, as the per-channel formula gives it, whatever the other channels hold, and the top byte 0."""
+    rng = np.random.default_rng(5)
+    values = np.arange(256, dtype=np.int64)
+    # Channel k of colour i is values[(i + 97 k) % 256] and of destination j values[(j + 31 k) % 256],
+    # so every (c, d) pair meets in every channel, beside varied neighbours; the top bytes are noise.
+    colors = sum(values[(values + 97 * k) % 256] << (8 * k) for k in range(3))
+    dests = sum(values[(values + 31 * k) % 256] << (8 * k) for k in range(3)) | (rng.integers(0, 256, 256) << 24)
+    spread = (colors & 0xFF) | ((colors & 0xFF00) << 8) | ((colors & 0xFF0000) << 16)
+    got = _blended_all(spread, dests.astype(np.uint32)).astype(np.int64)
+    alpha = np.arange(256)[:, None, None]
+    expected = np.zeros_like(got)
+    for k in range(3):
+        c = ((colors >> (8 * k)) & 255)[None, :, None]
+        d = ((dests >> (8 * k)) & 255)[None, None, :]
+        expected |= (d + (((c - d) * alpha) >> 8)) << (8 * k)
+    np.testing.assert_array_equal(got, expected)
 
 
 def test_unsupported_surfaces_are_refused():

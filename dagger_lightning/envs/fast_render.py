@@ -298,7 +298,7 @@ class FastRenderMixin:
         # The road and the car are drawn upside down straight into the flipped surface, so
         # the frame is never flipped (gymnasium flips a copy of its surface every frame).
         flipped = _surface_view(self._flipped)
-        raster.draw_road(flipped, screen, self._polygon_colors(), MAX_SHAPE_DIM, self._shifts, True)
+        raster.draw_road(flipped, screen, self._polygon_colors(), MAX_SHAPE_DIM, True)
         if mode == "state_pixels":
             self._draw_polygons(flipped, self._car_polygons(zoom, trans, angle), flip=True)
         else:  # rgb_array draws the skid particles too, with pygame, on the scratch canvas

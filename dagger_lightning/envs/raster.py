@@ -62,38 +62,39 @@ def _int32(value):
 
 
 @njit(cache=True, inline="always")
-def _put_pixel(pix, x, y, color, alpha, shifts, flip):
-    """SDL_gfx ``_putPixelAlpha`` for a 32-bit surface whose R, G, B bytes sit at ``shifts``.
-
-    SDL_gfx blends each channel in unsigned 32-bit arithmetic:
-    ``d + ((((c - d) mod 2^32) >> s) * alpha >> 8 << s)``, masked. For byte channels
-    at shifts 0, 8 and 16 the wraparound works out to the signed
-    ``d + floor((c - d) * alpha / 256)``, which is what is computed here
-    (``tests/test_raster.py`` checks the two agree for every c, d and alpha).
-    The byte above the channels ends up 0, as SDL_gfx's ``R | G | B`` leaves it.
-    """
-    height, width = pix.shape
-    if x < 0 or x >= width or y < 0 or y >= height:
-        return
-    if flip:
-        y = height - 1 - y
-    if alpha == 255:
-        pix[y, x] = color
-        return
-    dest = np.int64(pix[y, x])
-    out = 0
-    for channel in range(3):
-        shift = shifts[channel]
-        d = (dest >> shift) & 255
-        c = (color >> shift) & 255
-        out |= (d + (((c - d) * alpha) >> 8)) << shift
-    pix[y, x] = out
+def _spread(pixel):
+    """A pixel's three low bytes (its channels), each in its own 16-bit lane."""
+    return (pixel & 0xFF) | ((pixel & 0xFF00) << 8) | ((pixel & 0xFF0000) << 16)
 
 
 @njit(cache=True, inline="always")
-def _put_weighted(pix, x, y, color, weight, shifts, flip):
-    """``pixelColorWeightNolock`` for an opaque colour: alpha = 255 * weight >> 8."""
-    _put_pixel(pix, _int16(x), _int16(y), color, (255 * weight) >> 8, shifts, flip)
+def _blend(pix, row, x, spread, alpha):
+    """SDL_gfx ``_putPixelAlpha`` at an on-surface pixel (``pix[row, x]``) of an opaque colour that
+    ``_spread`` has spread, all three channels in one int64.
+
+    SDL_gfx blends each channel in unsigned 32-bit arithmetic:
+    ``d + ((((c - d) mod 2^32) >> s) * alpha >> 8 << s)``, masked. For byte channels
+    at shifts 0, 8 and 16 (``supports_surface``) the wraparound works out to the signed
+    ``d + floor((c - d) * alpha / 256)`` (``tests/test_raster.py`` checks the two agree
+    for every c, d and alpha), which is ``(c * alpha + d * (256 - alpha)) >> 8``: at most
+    255 * 256, so each channel's sum stays in its 16-bit lane. The byte above the channels
+    ends up 0, as SDL_gfx's ``R | G | B`` leaves it.
+    """
+    mixed = ((spread * alpha + _spread(np.int64(pix[row, x])) * (256 - alpha)) >> 8) & 0xFF00FF00FF
+    pix[row, x] = (mixed & 0xFF) | ((mixed >> 8) & 0xFF00) | ((mixed >> 16) & 0xFF0000)
+
+
+@njit(cache=True, inline="always")
+def _put_pixel(pix, x, y, color, alpha, flip):
+    """SDL_gfx ``_putPixelAlpha`` of an opaque colour at (x, y): nothing off the surface."""
+    height, width = pix.shape
+    if x < 0 or x >= width or y < 0 or y >= height:
+        return
+    row = height - 1 - y if flip else y
+    if alpha == 255:
+        pix[row, x] = color
+    else:
+        _blend(pix, row, x, _spread(np.int64(color)), alpha)
 
 
 @njit(cache=True, inline="always")
@@ -143,7 +144,7 @@ def _float_to_int16(value):
 
 
 @njit(cache=True)
-def _aaline(pix, x1, y1, x2, y2, color, shifts, flip):
+def _aaline(pix, x1, y1, x2, y2, color, flip):
     """SDL_gfx ``_aalineColor`` with ``draw_endpoint = 0`` (what aapolygon uses)."""
     height, width = pix.shape
     right, bottom = width - 1, height - 1
@@ -186,7 +187,7 @@ def _aaline(pix, x1, y1, x2, y2, color, shifts, flip):
         if dy > 0:
             _vline(pix, x1, yy0, yy0 + dy, color, flip)
         else:
-            _put_pixel(pix, x1, y1, color, 255, shifts, flip)
+            _put_pixel(pix, x1, y1, color, 255, flip)
         return
     if dy == 0:
         _hline(pix, xx0, xx0 + dx, y1, color, flip)
@@ -195,43 +196,48 @@ def _aaline(pix, x1, y1, x2, y2, color, shifts, flip):
     if dx < 0:
         xdir = -1
         dx = -dx
+    _put_pixel(pix, x1, y1, color, 255, flip)
+    # Wu's steps, SDL_gfx's integer arithmetic. The clipped line lies on the surface, so a step's
+    # first pixel needs no Sint16 wrap and no bounds check; its second one can fall one column (or
+    # row) off the surface. The carry moves the line without a branch where it is unpredictable.
+    height, width = pix.shape
+    spread = _spread(np.int64(color))
+    row, row_step = (height - 1 - yy0, -1) if flip else (yy0, 1)
     erracc = 0
-    _put_pixel(pix, x1, y1, color, 255, shifts, flip)
     if dy > dx:
         erradj = (((dx << 16) // dy) << 16) & _U32
-        x0pxdir = xx0 + xdir
         for _ in range(dy - 1):
             before = erracc
             erracc = (erracc + erradj) & _U32
-            if erracc <= before:
-                xx0 = x0pxdir
-                x0pxdir += xdir
-            yy0 += 1
+            xx0 += xdir * (erracc <= before)
+            row += row_step
             weight = (erracc >> 24) & 255
-            _put_weighted(pix, xx0, yy0, color, 255 - weight, shifts, flip)
-            _put_weighted(pix, x0pxdir, yy0, color, weight, shifts, flip)
+            _blend(pix, row, xx0, spread, (255 * (255 - weight)) >> 8)
+            if 0 <= xx0 + xdir < width:
+                _blend(pix, row, xx0 + xdir, spread, (255 * weight) >> 8)
     else:
         erradj = (((dy << 16) // dx) << 16) & _U32
-        y0p1 = yy0 + 1
+        on_surface = 0 <= row + row_step < height  # the row below the line's
         for _ in range(dx - 1):
             before = erracc
             erracc = (erracc + erradj) & _U32
             if erracc <= before:
-                yy0 = y0p1
-                y0p1 += 1
+                row += row_step
+                on_surface = 0 <= row + row_step < height
             xx0 += xdir
             weight = (erracc >> 24) & 255
-            _put_weighted(pix, xx0, yy0, color, 255 - weight, shifts, flip)
-            _put_weighted(pix, xx0, y0p1, color, weight, shifts, flip)
+            _blend(pix, row, xx0, spread, (255 * (255 - weight)) >> 8)
+            if on_surface:
+                _blend(pix, row + row_step, xx0, spread, (255 * weight) >> 8)
 
 
 @njit(cache=True)
-def _aapolygon(pix, vx, vy, color, shifts, flip):
+def _aapolygon(pix, vx, vy, color, flip):
     """SDL_gfx ``aapolygonColor``: each edge, then the closing one, without endpoints."""
     n = vx.shape[0]
     for i in range(1, n):
-        _aaline(pix, vx[i - 1], vy[i - 1], vx[i], vy[i], color, shifts, flip)
-    _aaline(pix, vx[n - 1], vy[n - 1], vx[0], vy[0], color, shifts, flip)
+        _aaline(pix, vx[i - 1], vy[i - 1], vx[i], vy[i], color, flip)
+    _aaline(pix, vx[n - 1], vy[n - 1], vx[0], vy[0], color, flip)
 
 
 @njit(cache=True, inline="always")
@@ -349,26 +355,26 @@ def _truncate(points, vx, vy):
 
 
 @njit(cache=True)
-def _draw(pix, vx, vy, color, shifts, fill, flip):
+def _draw(pix, vx, vy, color, fill, flip):
     """``gfxdraw.aapolygon`` then ``gfxdraw.filled_polygon`` of integer vertices."""
     _fill_spans(vx, vy, pix.shape[0], fill[0], fill[1], fill[2])
-    _aapolygon(pix, vx, vy, color, shifts, flip)
+    _aapolygon(pix, vx, vy, color, flip)
     _paint_spans(pix, fill[0], fill[1], fill[2], color, flip)
 
 
 @njit(cache=True)
-def draw_polygon(pix, points, color, shifts, flip=False):
+def draw_polygon(pix, points, color, flip=False):
     """``gfxdraw.aapolygon`` then ``gfxdraw.filled_polygon`` of float ``points`` ((n, 2)) in one colour
     (upside down with ``flip``, as ``draw_road``)."""
     n = points.shape[0]
     vx = np.empty(n, np.int64)
     vy = np.empty(n, np.int64)
     _truncate(points, vx, vy)
-    _draw(pix, vx, vy, color, shifts, _new_fill(pix.shape[0], n), flip)
+    _draw(pix, vx, vy, color, _new_fill(pix.shape[0], n), flip)
 
 
 @njit(cache=True)
-def draw_road(pix, polygons, colors, reach, shifts, flip=False):
+def draw_road(pix, polygons, colors, reach, flip=False):
     """Draw CarRacing's ``_render_road`` polygons into ``pix`` ((H, W) uint32).
 
     Args:
@@ -376,7 +382,6 @@ def draw_road(pix, polygons, colors, reach, shifts, flip=False):
             always drawn; the others are skipped, as gymnasium skips them, when no
             vertex lies within ``reach`` pixels of the surface (its MAX_SHAPE_DIM test).
         colors: (N,) int64 mapped pixel values.
-        shifts: ``channel_shifts`` of the surface.
         flip: draw upside down, row ``y`` into row ``H - 1 - y``: the frame
             ``pygame.transform.flip(surface, False, True)`` would make, without the copy.
     """
@@ -392,7 +397,7 @@ def draw_road(pix, polygons, colors, reach, shifts, flip=False):
         pix[:, :] = colors[0]  # the fill paints every pixel, over whatever the edges drew
     else:
         pix[:, :] = 0  # gymnasium draws on a new (black) surface
-        _aapolygon(pix, vx, vy, colors[0], shifts, flip)
+        _aapolygon(pix, vx, vy, colors[0], flip)
         _paint_spans(pix, fill[0], fill[1], fill[2], colors[0], flip)
 
     for p in range(1, polygons.shape[0]):
@@ -405,7 +410,7 @@ def draw_road(pix, polygons, colors, reach, shifts, flip=False):
         if not near:
             continue
         _truncate(polygons[p], vx, vy)
-        _draw(pix, vx, vy, colors[p], shifts, fill, flip)
+        _draw(pix, vx, vy, colors[p], fill, flip)
 
 
 @njit(cache=True)

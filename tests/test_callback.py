@@ -8,7 +8,8 @@ import torch
 
 from dagger_lightning.dagger import rollout as rollout_module
 from dagger_lightning.dagger.callback import DAggerCallback, replaces_best
-from dagger_lightning.data import META_DTYPE
+from dagger_lightning.data import META_DTYPE, AggregateStore
+from dagger_lightning.data.store import bytes_bound
 from dagger_lightning.evaluation import evaluate as evaluate_module
 
 
@@ -228,9 +229,6 @@ def test_rounds_before_validate_from_are_recorded_but_not_validated(tmp_path, mo
 
 
 def test_a_fit_warns_once_when_its_rounds_could_fill_the_disk(tmp_path, monkeypatch):
-    from dagger_lightning.data import AggregateStore
-    from dagger_lightning.data.store import bytes_bound
-
     store = AggregateStore(tmp_path / "data")
     callback = DAggerCallback(rounds=7, episodes_per_round=10)
     # Rounds 3-6 left, round 3 with 4 episodes still to drive: 34 episodes of at most 1000 states.

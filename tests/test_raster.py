@@ -92,15 +92,16 @@ def test_blend_matches_sdl_gfx_unsigned_arithmetic():
 
 
 @njit
-def _blended_all(spread_colors, dests):
+def _blended_all(colors, dests):
     """``raster._blend`` of every colour over every destination pixel at every alpha."""
-    out = np.empty((256, spread_colors.shape[0], dests.shape[0]), np.uint32)
+    out = np.empty((256, colors.shape[0], dests.shape[0]), np.uint32)
     pix = np.empty((1, 1), np.uint32)
     for alpha in range(256):
-        for i in range(spread_colors.shape[0]):
+        for i in range(colors.shape[0]):
+            spread = raster._spread(colors[i])
             for j in range(dests.shape[0]):
                 pix[0, 0] = dests[j]
-                raster._blend(pix, 0, 0, spread_colors[i], alpha)
+                raster._blend(pix, 0, 0, spread, alpha)
                 out[alpha, i, j] = pix[0, 0]
     return out
 
@@ -114,8 +115,7 @@ def test_blend_computes_the_signed_formula_in_every_channel_at_once():
     # so every (c, d) pair meets in every channel, beside varied neighbours; the top bytes are noise.
     colors = sum(values[(values + 97 * k) % 256] << (8 * k) for k in range(3))
     dests = sum(values[(values + 31 * k) % 256] << (8 * k) for k in range(3)) | (rng.integers(0, 256, 256) << 24)
-    spread = (colors & 0xFF) | ((colors & 0xFF00) << 8) | ((colors & 0xFF0000) << 16)
-    got = _blended_all(spread, dests.astype(np.uint32)).astype(np.int64)
+    got = _blended_all(colors, dests.astype(np.uint32)).astype(np.int64)
     alpha = np.arange(256)[:, None, None]
     expected = np.zeros_like(got)
     for k in range(3):

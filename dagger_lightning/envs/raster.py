@@ -85,16 +85,12 @@ def _blend(pix, row, x, spread, alpha):
 
 
 @njit(cache=True, inline="always")
-def _put_pixel(pix, x, y, color, alpha, flip):
-    """SDL_gfx ``_putPixelAlpha`` of an opaque colour at (x, y): nothing off the surface."""
+def _put_pixel(pix, x, y, color, flip):
+    """SDL_gfx ``_putPixelAlpha`` of an opaque colour at full alpha (a plain write) at (x, y); nothing off
+    the surface. The weighted pixels of a line's steps are ``_blend``'s."""
     height, width = pix.shape
-    if x < 0 or x >= width or y < 0 or y >= height:
-        return
-    row = height - 1 - y if flip else y
-    if alpha == 255:
-        pix[row, x] = color
-    else:
-        _blend(pix, row, x, _spread(np.int64(color)), alpha)
+    if 0 <= x < width and 0 <= y < height:
+        pix[height - 1 - y if flip else y, x] = color
 
 
 @njit(cache=True, inline="always")
@@ -187,7 +183,7 @@ def _aaline(pix, x1, y1, x2, y2, color, flip):
         if dy > 0:
             _vline(pix, x1, yy0, yy0 + dy, color, flip)
         else:
-            _put_pixel(pix, x1, y1, color, 255, flip)
+            _put_pixel(pix, x1, y1, color, flip)
         return
     if dy == 0:
         _hline(pix, xx0, xx0 + dx, y1, color, flip)
@@ -196,7 +192,7 @@ def _aaline(pix, x1, y1, x2, y2, color, flip):
     if dx < 0:
         xdir = -1
         dx = -dx
-    _put_pixel(pix, x1, y1, color, 255, flip)
+    _put_pixel(pix, x1, y1, color, flip)
     # Wu's steps, SDL_gfx's integer arithmetic. The clipped line lies on the surface, so a step's
     # first pixel needs no Sint16 wrap and no bounds check; its second one can fall one column (or
     # row) off the surface. The carry moves the line without a branch where it is unpredictable.

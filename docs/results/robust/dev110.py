@@ -1,9 +1,12 @@
 """Per-seed rows over the 110 development tracks (900000-900109) of ``run_recipe.sh`` runs, and each arm's total.
 
     python docs/results/robust/dev110.py quickstart-lr3e-4 quickstart-cosine quickstart-lr1.5e-4 --seeds 23-30
+    python docs/results/robust/dev110.py quickstart-lr3e-4 quickstart-val30:rounds4-6 --seeds 23-30 --difference
 
 A run's 110 tracks are its ``dev60_best_normal.json`` (60 episodes from seed 900000) and
-``dev_best_normal_900060.json`` (50 from 900060). Each row gives, per arm, the validated rounds and the round
+``dev_best_normal_900060.json`` (50 from 900060); an arm written ``NAME:POLICY`` reads the same run's
+``dev60_POLICY_normal.json`` and ``dev_POLICY_normal_900060.json`` instead (e.g. ``rounds4-6``: its rounds 4-6
+driven as one, ``evaluate --ckpt_path`` over their ``round*.ckpt``). Each row gives, per arm, the validated rounds and the round
 best.ckpt holds (``history.json``), then the 110 episodes' mean ± std (min, laps) and the count under 700.
 Under the table: per arm, the mean ± std (ddof 1) of the seed means, episodes under 700, laps and stalls of
 50+ steps, and with ``--difference`` the first arm minus each other, with the two-level bootstrap interval
@@ -18,14 +21,18 @@ from ablations import FLOOR, HERE
 
 from dagger_lightning.evaluation import intervals
 
-FILES = ("dev60_best_normal.json", "dev_best_normal_900060.json")
+def files(policy: str) -> tuple[str, str]:
+    """The two evaluation files of one policy of a run: 60 tracks from 900000, 50 from 900060."""
+    return f"dev60_{policy}_normal.json", f"dev_{policy}_normal_900060.json"
 
 
 def episodes(arm: str, seed: int) -> list[dict] | None:
-    folder = HERE / arm / f"seed{seed}"
-    if not all((folder / name).is_file() for name in FILES):
+    run, _, policy = arm.partition(":")
+    folder = HERE / run / f"seed{seed}"
+    names = files(policy or "best")
+    if not all((folder / name).is_file() for name in names):
         return None
-    found = [e for name in FILES for e in json.loads((folder / name).read_text())["episodes"]]
+    found = [e for name in names for e in json.loads((folder / name).read_text())["episodes"]]
     assert sorted(e["seed"] for e in found) == list(range(900000, 900110)), f"{folder}: not the 110 tracks"
     return found
 
@@ -49,7 +56,8 @@ def main() -> None:
             if found is None:
                 cells += ["", ""]
                 continue
-            rounds = [r for r in json.loads((HERE / arm / f"seed{seed}" / "history.json").read_text())["rounds"]
+            history = HERE / arm.partition(":")[0] / f"seed{seed}" / "history.json"
+            rounds = [r for r in json.loads(history.read_text())["rounds"]
                       if "return_mean" in r]  # fmt: skip
             returns[arm][seed] = found
             values = np.array([e["return"] for e in found])

@@ -30,7 +30,7 @@ The same command with one env (no worker: the episodes run in the main process),
 the test suite's two workers run them: with the forkserver started regardless (before) and with
 none (now, since ``launch`` reads ``--num_envs 1``), the seconds until both have ended.
 
-    python bench/rollouts.py [--steps 1000] [--episodes 8] [--pairs 2]
+    python bench/rollouts.py [--steps 1000] [--episodes 8] [--pairs 2] [--architectures feedforward ...]
 """
 
 from __future__ import annotations
@@ -83,9 +83,11 @@ def measure_architecture(name: str, steps: int, episodes: int, pairs: int) -> di
     return speeds
 
 
-def measure(steps: int = 1000, episodes: int = 8, pairs: int = 2) -> dict[str, dict[str, list[float]]]:
-    """Steps/s per architecture and setup (``SETUPS``), one figure per round of the setups."""
-    return {name: measure_architecture(name, steps, episodes, pairs) for name in ARCHITECTURES}
+def measure(
+    steps: int = 1000, episodes: int = 8, pairs: int = 2, names: tuple[str, ...] = tuple(ARCHITECTURES)
+) -> dict[str, dict[str, list[float]]]:
+    """Steps/s per architecture of ``names`` and setup (``SETUPS``), one figure per round of the setups."""
+    return {name: measure_architecture(name, steps, episodes, pairs) for name in names}
 
 
 def idle_slots(steps: int = 400, pairs: int = 3) -> list[tuple[float, float]]:
@@ -236,6 +238,10 @@ def main() -> None:
     parser.add_argument("--steps", type=int, default=1000, help="step cap per episode")
     parser.add_argument("--episodes", type=int, default=8, help="episodes per measurement")
     parser.add_argument("--pairs", type=int, default=2, help="rounds of the setups, in turn")
+    parser.add_argument(
+        "--architectures", nargs="+", choices=tuple(ARCHITECTURES), default=tuple(ARCHITECTURES),
+        help="the policies whose rollouts are measured (default: all); the rows after the table run regardless",
+    )  # fmt: skip
     parser.add_argument("--start_only", choices=("spawn", "forkserver"), help=argparse.SUPPRESS)
     parser.add_argument("--launch_only", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
@@ -249,7 +255,7 @@ def main() -> None:
     labels = [label for label, *_ in SETUPS]
     print(f"steps/s, median of {args.pairs} rounds of the setups in turn; 1 -> 2 envs: median ratio (range)")
     print(f"{'architecture':<20} " + " ".join(f"{label:>19}" for label in labels) + f" {'1 -> 2 envs':>20}")
-    for name, speeds in measure(args.steps, args.episodes, args.pairs).items():
+    for name, speeds in measure(args.steps, args.episodes, args.pairs, tuple(args.architectures)).items():
         median, low, high = scaling(speeds)
         cells = " ".join(f"{statistics.median(speeds[label]):>19.0f}" for label in labels)
         print(f"{name:<20} {cells} {f'{median:.2f}x ({low:.2f}-{high:.2f})':>20}")

@@ -62,6 +62,9 @@
 # Then (2026-12-24 18:18-20:23 UTC, the same CPU and seeds, a rule written before the fits): 30 validation tracks
 # (--dagger.validation_episodes 30) kept the same weights on six seeds of eight and drove the same 5 of 880 under 700
 # (fits of 340-515 s); 15 episodes a round 9 of 660 against 5, fits of 355-653 s: both lost (robust.md).
+# The same runs' rounds 4-6 as one policy (evaluate --ckpt_path round4.ckpt round5.ckpt round6.ckpt, 2026-12-24 21:39-22:29
+# UTC): 5 of 880 under 700 on the development tracks, a tie, so this file stays; on the test seeds, after the decision,
+# 917.7 +- 3.8 with 1 of 320 under 700 (robust.md, "Session of 2026-12-24 21:13 UTC").
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

@@ -80,7 +80,8 @@ def _trainer(tmp_path):
 
     datamodule = AggregatedDataModule()
     datamodule.store = AggregateStore(tmp_path / "data")
-    return SimpleNamespace(global_rank=0, is_global_zero=True, strategy=SimpleNamespace(barrier=lambda: None),
+    return SimpleNamespace(global_rank=0, world_size=1, is_global_zero=True,
+                           strategy=SimpleNamespace(barrier=lambda: None),
                            datamodule=datamodule, loggers=[], global_step=0, default_root_dir=str(tmp_path),
                            checkpoint_callbacks=[], save_checkpoint=lambda *args, **kwargs: None)  # fmt: skip
 

@@ -115,7 +115,8 @@ def test_the_collection_rollouts_read_the_steering_as_collect_decode(tmp_path, m
         (policy.steering_decode, policy.hparams.steering_decode)) or [])  # fmt: skip
     datamodule = AggregatedDataModule()
     datamodule.store = AggregateStore(tmp_path / "data")
-    trainer = SimpleNamespace(global_rank=0, is_global_zero=True, strategy=SimpleNamespace(barrier=lambda: None),
+    trainer = SimpleNamespace(global_rank=0, world_size=1, is_global_zero=True,
+                              strategy=SimpleNamespace(barrier=lambda: None),
                               datamodule=datamodule, loggers=[], global_step=0)  # fmt: skip
     policy = FeedForwardPolicy()  # reads expected
     for decode, read in ((None, "expected"), ("argmax", "argmax"), ("local", "local")):
@@ -143,7 +144,8 @@ def test_only_the_collection_rollouts_are_perturbed(tmp_path, monkeypatch):
     monkeypatch.setattr(callback_module, "rollout", lambda *args, rule=None, **kwargs: rules.append(rule) or [])
     datamodule = AggregatedDataModule()
     datamodule.store = AggregateStore(tmp_path / "data")
-    trainer = SimpleNamespace(global_rank=0, is_global_zero=True, strategy=SimpleNamespace(barrier=lambda: None),
+    trainer = SimpleNamespace(global_rank=0, world_size=1, is_global_zero=True,
+                              strategy=SimpleNamespace(barrier=lambda: None),
                               datamodule=datamodule, loggers=[], global_step=0)  # fmt: skip
     for rate, wrapped in ((0.0, False), (0.002, True)):
         callback = DAggerCallback(perturb_rate=rate, perturb_steps=7, perturb_scale=0.5, beta="constant",
@@ -248,3 +250,16 @@ def test_a_fit_warns_once_when_its_rounds_could_fill_the_disk(tmp_path, monkeypa
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         callback._warn_if_the_disk_runs_short(store, 4, 10)  # once a fit
+
+
+def test_the_disk_warning_counts_every_rank_writing_into_the_store(tmp_path, monkeypatch):
+    store = AggregateStore(tmp_path / "data")
+    # Rank 0 has 4 episodes of round 3 left, then rounds 4-6; the other rank all of rounds 3-6.
+    need = bytes_bound(34 + 40, 1000, (96, 96, 3))
+    monkeypatch.setattr(AggregateStore, "free_bytes", lambda self: need)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        DAggerCallback(rounds=7, episodes_per_round=10)._warn_if_the_disk_runs_short(store, 3, 4, world_size=2)
+    monkeypatch.setattr(AggregateStore, "free_bytes", lambda self: need - 1)
+    with pytest.warns(UserWarning, match=r"DAgger rounds 3-6 may write up to 2\.05 GB"):
+        DAggerCallback(rounds=7, episodes_per_round=10)._warn_if_the_disk_runs_short(store, 3, 4, world_size=2)

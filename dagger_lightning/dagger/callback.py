@@ -716,7 +716,7 @@ class DAggerCallback(L.Callback):
             if len(todo) < len(seeds):
                 rank_zero_info(f"DAgger round {round_index}: {len(seeds) - len(todo)} episodes kept from before "
                                "the crash.")  # fmt: skip
-            self._warn_if_the_disk_runs_short(store, round_index, len(todo))
+            self._warn_if_the_disk_runs_short(store, round_index, len(todo), trainer.world_size)
 
         def commit(position: int, result) -> None:
             if result.record is not None:  # None: a gated method labelled nothing in the episode
@@ -745,14 +745,17 @@ class DAggerCallback(L.Callback):
         self.timings["rollout_s"] += time.perf_counter() - start
         self._log_collection(trainer, round_index, beta, shards, results)
 
-    def _warn_if_the_disk_runs_short(self, store, round_index: int, episodes: int) -> None:
+    def _warn_if_the_disk_runs_short(self, store, round_index: int, episodes: int, world_size: int = 1) -> None:
         """Warn once a fit when the rounds left to collect (``episodes`` of this round, then every
         later round's) could write more states than the store's disk has free. A full disk stops the
-        fit with its data intact, but perhaps hours in; the warning comes while there is time to act."""
+        fit with its data intact, but perhaps hours in; the warning comes while there is time to act.
+        Every rank writes into the same store folder, so the other ``world_size - 1`` ranks' rounds
+        count too, each with its whole round still to drive (what they have kept is theirs to know)."""
         if self._disk_warned:
             return
         later = (self.rounds - round_index - 1) * self.episodes_per_round
-        need = bytes_bound(episodes + later, self.max_episode_steps, FRAME_SHAPE)
+        others = (world_size - 1) * (self.episodes_per_round + later)
+        need = bytes_bound(episodes + later + others, self.max_episode_steps, FRAME_SHAPE)
         free = store.free_bytes()
         if need > free:
             self._disk_warned = True

@@ -6,11 +6,11 @@
 A run's 110 tracks are its ``dev60_best_normal.json`` (60 episodes from seed 900000) and
 ``dev_best_normal_900060.json`` (50 from 900060); an arm written ``NAME:POLICY`` reads the same run's
 ``dev60_POLICY_normal.json`` and ``dev_POLICY_normal_900060.json`` instead (e.g. ``rounds4-6``: its rounds 4-6
-driven as one, ``evaluate --ckpt_path`` over their ``round*.ckpt``). Each row gives, per arm, the validated rounds and the round
-best.ckpt holds (``history.json``), then the 110 episodes' mean ± std (min, laps) and the count under 700.
-Under the table: per arm, the mean ± std (ddof 1) of the seed means, episodes under 700, laps and stalls of
-50+ steps, and with ``--difference`` the first arm minus each other, with the two-level bootstrap interval
-(``evaluation.intervals.difference``). Seeds an arm lacks are left empty and out of its totals.
+driven as one, ``evaluate --ckpt_path`` over their ``round*.ckpt``). Each row gives, per arm, the validated
+rounds and the round best.ckpt holds (``history.json``), then the 110 episodes' mean ± std (min, laps) and the
+count under 700. Under the table: per arm, the mean ± std (ddof 1) of the seed means, episodes under 700, laps
+and stalls of 50+ steps, and with ``--difference`` the first arm minus each other, with the two-level bootstrap
+interval (``evaluation.intervals.difference``). Seeds an arm lacks are left empty and out of its totals.
 """
 
 import argparse
@@ -20,6 +20,7 @@ import numpy as np
 from ablations import FLOOR, HERE
 
 from dagger_lightning.evaluation import intervals
+
 
 def files(policy: str) -> tuple[str, str]:
     """The two evaluation files of one policy of a run: 60 tracks from 900000, 50 from 900060."""

@@ -15,6 +15,7 @@ interval (``evaluation.intervals.difference``). Seeds an arm lacks are left empt
 
 import argparse
 import json
+from pathlib import Path
 
 import numpy as np
 from ablations import FLOOR, HERE
@@ -27,14 +28,18 @@ def files(policy: str) -> tuple[str, str]:
     return f"dev60_{policy}_normal.json", f"dev_{policy}_normal_900060.json"
 
 
+def folder(arm: str, seed: int) -> Path:
+    """The seed's folder of an arm's run (``NAME`` or ``NAME:POLICY``)."""
+    return HERE / arm.partition(":")[0] / f"seed{seed}"
+
+
 def episodes(arm: str, seed: int) -> list[dict] | None:
-    run, _, policy = arm.partition(":")
-    folder = HERE / run / f"seed{seed}"
-    names = files(policy or "best")
-    if not all((folder / name).is_file() for name in names):
+    names = files(arm.partition(":")[2] or "best")
+    found_in = folder(arm, seed)
+    if not all((found_in / name).is_file() for name in names):
         return None
-    found = [e for name in names for e in json.loads((folder / name).read_text())["episodes"]]
-    assert sorted(e["seed"] for e in found) == list(range(900000, 900110)), f"{folder}: not the 110 tracks"
+    found = [e for name in names for e in json.loads((found_in / name).read_text())["episodes"]]
+    assert sorted(e["seed"] for e in found) == list(range(900000, 900110)), f"{found_in}: not the 110 tracks"
     return found
 
 
@@ -57,8 +62,7 @@ def main() -> None:
             if found is None:
                 cells += ["", ""]
                 continue
-            history = HERE / arm.partition(":")[0] / f"seed{seed}" / "history.json"
-            rounds = [r for r in json.loads(history.read_text())["rounds"]
+            rounds = [r for r in json.loads((folder(arm, seed) / "history.json").read_text())["rounds"]
                       if "return_mean" in r]  # fmt: skip
             returns[arm][seed] = found
             values = np.array([e["return"] for e in found])

@@ -65,6 +65,12 @@
 # The same runs' rounds 4-6 as one policy (evaluate --ckpt_path round4.ckpt round5.ckpt round6.ckpt, 2026-12-24 21:39-22:29
 # UTC): 5 of 880 under 700 on the development tracks, a tie, so this file stays; on the test seeds, after the decision,
 # 917.7 +- 3.8 with 1 of 320 under 700 (robust.md, "Session of 2026-12-24 21:13 UTC").
+# Its replication on fresh seeds 31-35 (2026-12-24 22:40-23:46 UTC, the same CPU, the same rule;
+# `... run_recipe.sh quickstart-snapshot S --dagger.keep_rounds true`) drove 9 of 550 under 700 against best.ckpt's 11,
+# so since 2026-12-25 `make run` keeps the rounds (keep_rounds below) and evaluates rounds 4-6 as one; test seeds
+# (after the decision, 2026-12-25) 899.3 +- 26.0 with 6 of 200 under 700 against best.ckpt's 899.6 +- 12.7 with 9, but
+# 155 laps of 200 against 172 (seed 32's collapsed rounds: 11 of 40); over seeds 23-35, 910.6 +- 17.9 with 7 of 520
+# under 700 against 907.4 +- 15.6 with 14, the target on 9 seeds of 13 against 7 (README, "Quick start").
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).
@@ -92,6 +98,7 @@ dagger:
   collect_decode: argmax
   validate_from: 3  # round 2 validated best in 4 of 44 runs (docs/results/robust.md); a fifth less validation
   selection_margin: 2  # a later round within 2 points of the best replaces it: chosen over 5 rules on 60 dev tracks (robust.md, 2026-12-23/24)
+  keep_rounds: true  # make run drives rounds 4-6 as one policy: 9 of 550 dev episodes under 700 against best.ckpt's 11 (robust.md, 2026-12-24 21:13)
   seed: 0
 trainer:
   default_root_dir: runs/quickstart

@@ -3,10 +3,10 @@
     python -m dagger_lightning.closing runs/quickstart --expected 900-930
 
 Reads the run's ``evaluation.json`` (``evaluate --output``), evaluates the expert
-on the same test seeds (no rendering: seconds), records a video of the best
-checkpoint on the first test track, writes the run's report, and prints the
-result beside the expert's and the expected range, the files' paths and the
-``wandb sync`` command.
+on the same test seeds (no rendering: seconds), records a video of the policy it
+evaluated (its ``checkpoints``: one, or several driven as one) on the first test
+track, writes the run's report, and prints the result beside the expert's and the
+expected range, the files' paths and the ``wandb sync`` command.
 """
 
 from __future__ import annotations
@@ -38,12 +38,16 @@ def closing_block(run: Path, expected: tuple[float, float] | None = None) -> tup
     seeds = [e["seed"] for e in result["episodes"]]
     # Test seeds are consecutive from the first (evaluate's contract).
     expert = evaluate(policy="expert", episodes=len(seeds), seed=seeds[0], palette=result["palette"], progress=False)
-    best = run / CHECKPOINT_DIRNAME / BEST_CHECKPOINT
+    # An evaluation.json written before it listed its checkpoints was of best.ckpt.
+    policy = [Path(p) for p in result.get("checkpoints") or [run / CHECKPOINT_DIRNAME / BEST_CHECKPOINT]]
     media = run / MEDIA_DIRNAME
-    evaluate(ckpt_path=str(best), episodes=1, seed=seeds[0], palette=result["palette"], video_dir=str(media),
+    evaluate(ckpt_path=policy, episodes=1, seed=seeds[0], palette=result["palette"], video_dir=str(media),
              num_envs=1, progress=False)  # fmt: skip
-    files = {
-        "best checkpoint": best,
+    if len(policy) == 1:
+        files = {"policy": policy[0]}
+    else:
+        files = {f"policy, member {i} of {len(policy)}": path for i, path in enumerate(policy, 1)}
+    files |= {
         "video (first test track)": media / f"{result['palette']}_seed{seeds[0]}.mp4",
         "report": write_report([run], run / "report"),
     }

@@ -385,13 +385,15 @@ def test_closing_block_names_files_that_exist(run, tmp_path):
 
     folder = tmp_path / "run"
     shutil.copytree(run, folder)
-    best = str(folder / "checkpoints" / "best.ckpt")
-    assert evaluate_main(["--ckpt_path", best, "--episodes", "2", "--max_episode_steps", "60", "--no_progress",
+    # A run's rounds driven as one, as `make run` drives rounds 4-6: the block names and films both.
+    members = [str(folder / "checkpoints" / f"round{i}.ckpt") for i in (0, 1)]
+    assert evaluate_main(["--ckpt_path", *members, "--episodes", "2", "--max_episode_steps", "60", "--no_progress",
                           "--output", str(folder / "evaluation.json")]) == 0  # fmt: skip
     text, files = closing_block(folder, (880.0, 930.0))
     assert "Learner" in text and "Expert" in text and "Expected (README) 880-930: this run is below" in text
     assert f"wandb sync {sorted((folder / 'wandb').glob('offline-run-*'))[-1]}" in text  # the newest W&B run
-    assert {"best checkpoint", "video (first test track)", "report"} <= set(files)
+    assert [str(files[f"policy, member {i} of 2"]) for i in (1, 2)] == members
+    assert {"video (first test track)", "report"} <= set(files)
     for name, path in files.items():
         assert path.is_file() and path.stat().st_size > 0, name
         assert str(path) in text
@@ -454,8 +456,10 @@ def test_forward_training_labels_one_segment_a_round_survives_sigkill_and_evalua
 
     # 3 rounds of 60 steps: segments of 20. Round 0 is the demonstration; round r labels steps
     # [20r, 20r + 20) and its episodes end there. Segment 0's network is frozen in round 1's state.
+    # The quickstart keeps its rounds, which forward training refuses (a network per segment).
     forward = ["--dagger.method", "forward-training", "--dagger.rounds", "3", "--dagger.max_episode_steps", "60",
-               "--dagger.test_episodes", "1", "--dagger.collect_decode", "null"]  # fmt: skip
+               "--dagger.test_episodes", "1", "--dagger.collect_decode", "null",
+               "--dagger.keep_rounds", "false"]  # fmt: skip
     fit(tmp_path / "reference", *forward)
     names = _killed_fit(tmp_path / "run", "episode-committed:5", *forward)
     assert names[-1] == "r002-k00-e0000" and len(names) == 5

@@ -106,6 +106,7 @@ def evaluate(
     check_test_seed(seed, episodes)
     learner = None
     members = None  # how many checkpoints drive (None: a built-in policy)
+    names = None  # their paths, in the order given
     transform = None
     expert = None
     if ckpt_path is not None:
@@ -219,6 +220,7 @@ def evaluate(
         "steering_decode": steering_decode,
         "test_draws": test_draws,
         "members": members,
+        "checkpoints": names,
     }
 
 

@@ -25,12 +25,9 @@ QUICKSTART_EXPECTED := 870-930
 # A second `make run` continues (or, finished, re-evaluates) the first instead of refusing its folder.
 QUICKSTART_RESUME = $(if $(wildcard runs/quickstart/checkpoints/last.ckpt),--ckpt_path last,)
 
-# The quickstart's policy is its rounds 4-6 driven as one (a snapshot ensemble; README, "Quick start").
-QUICKSTART_POLICY := $(foreach i,4 5 6,runs/quickstart/checkpoints/round$(i).ckpt)
-
 run: install
 	$(PY) -m dagger_lightning fit --config configs/quickstart.yaml $(QUICKSTART_RESUME)
-	$(PY) -m dagger_lightning evaluate --ckpt_path $(QUICKSTART_POLICY) \
+	$(PY) -m dagger_lightning evaluate --ckpt_path runs/quickstart/checkpoints/policy.json \
 		--episodes 40 --seed 1000 --output runs/quickstart/evaluation.json
 	$(PY) -m dagger_lightning.closing runs/quickstart --expected $(QUICKSTART_EXPECTED)
 

@@ -8,7 +8,9 @@ weights stacked on its output channels, the later ones with ``groups=3``, each b
 folded into its convolution). This script checks that the stack gives the three trunks'
 features, then times, alternated: a frame through the trunks (the one full-width trunk, the
 three half-width ones in turn, the grouped stack), and a whole ``act`` (frame in, action out)
-of the one-network policy, the three-network policy in turn, and the same grouped.
+of the one-network policy, the three-network policy in turn, and the same grouped. Last, the
+quickstart's policy: three full-width networks (its rounds 4-6, ``EnsemblePolicy``), their
+trunks in turn against one grouped stack (since 2026-12-25).
 
     python bench/grouped_trunks.py [--repeats 7]
 """
@@ -25,6 +27,7 @@ from torch import nn
 
 from dagger_lightning.models import FeedForwardPolicy
 from dagger_lightning.models.components.trunks import CHANNELS, ConvTrunk, grouped_trunks
+from dagger_lightning.models.ensemble import EnsemblePolicy
 
 HALF = [c // 2 for c in CHANNELS]
 MEMBERS = 3
@@ -46,6 +49,13 @@ class _InTurn(FeedForwardPolicy):
 
     def _grouped_stack(self, trunks):
         return None
+
+
+class _InTurnSnapshot(EnsemblePolicy):
+    """The quickstart's snapshot as it ran before 2026-12-25: each member's own forward pass."""
+
+    def _groupable(self) -> bool:
+        return False
 
 
 def _timed(setups: dict, repeats: int, calls: int = 300) -> dict[str, list[float]]:
@@ -98,6 +108,15 @@ def main() -> None:
     _print("trunks alone", trunk_times, args.repeats)
     act_times = _timed({name: (lambda p=p: p.act(obs)) for name, p in policies.items()}, args.repeats)
     _print("a policy's act (frame in, action out)", act_times, args.repeats)
+    rounds = [_trained_like(FeedForwardPolicy(normalize="frame")) for _ in range(MEMBERS)]
+    snapshots = {
+        f"{MEMBERS} networks {list(CHANNELS)}, in turn": _InTurnSnapshot(rounds),
+        f"{MEMBERS} networks {list(CHANNELS)}, grouped": EnsemblePolicy(rounds),
+    }
+    gap = np.abs(np.subtract(*(p.act(obs) for p in snapshots.values()))).max()
+    print(f"the snapshot grouped against in turn: actions differ by at most {gap:.1e}")
+    snapshot_times = _timed({name: (lambda p=p: p.act(obs)) for name, p in snapshots.items()}, args.repeats)
+    _print("the quickstart's snapshot (evaluate --ckpt_path round4-6.ckpt), act", snapshot_times, args.repeats)
 
 
 if __name__ == "__main__":

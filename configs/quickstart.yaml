@@ -71,6 +71,12 @@
 # (after the decision, 2026-12-25) 899.3 +- 26.0 with 6 of 200 under 700 against best.ckpt's 899.6 +- 12.7 with 9, but
 # 155 laps of 200 against 172 (seed 32's collapsed rounds: 11 of 40); over seeds 23-35, 910.6 +- 17.9 with 7 of 520
 # under 700 against 907.4 +- 15.6 with 14, the target on 9 seeds of 13 against 7 (README, "Quick start").
+# The guard (2026-12-25 00:43-02:02 UTC, the same CPU, fresh seeds 36-40, a rule written before the fits; `... run_recipe.sh
+# quickstart-guard S`, `validate_rounds.py`, `dev110.py`): the fit drives the snapshot on its validation tracks and keeps
+# it only within selection_margin of best.ckpt (V). On 110 dev tracks per seed V 918.4 +- 3.1 with 5 of 550 under 700 and
+# 533 laps, rounds 4-6 always 903.7 +- 30.2 with 19 and 513, best.ckpt 914.9 +- 10.6 with 9 and 529 (seed 36's rounds 4-6
+# collapsed: V kept best.ckpt there, and on seed 38). Fits of 336-477 s; the snapshot's validation adds ~25 s. On the
+# 40 test seeds (after the decision): V 915.3 +- 4.6 with 1 of 200 under 700, the target on 4 seeds of 5.
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).
@@ -98,7 +104,9 @@ dagger:
   collect_decode: argmax
   validate_from: 3  # round 2 validated best in 4 of 44 runs (docs/results/robust.md); a fifth less validation
   selection_margin: 2  # a later round within 2 points of the best replaces it: chosen over 5 rules on 60 dev tracks (robust.md, 2026-12-23/24)
-  keep_rounds: true  # make run drives rounds 4-6 as one policy: 9 of 550 dev episodes under 700 against best.ckpt's 11 (robust.md, 2026-12-24 21:13)
+  keep_rounds: true  # round{i}.ckpt of each validated round, for the snapshot below
+  snapshot_rounds: 3  # rounds 4-6 as one is the policy (checkpoints/policy.json) where it validates within 2 of best.ckpt:
+  snapshot_rule: margin  # fresh seeds 36-40, 5 of 550 dev episodes under 700 against 19 for rounds 4-6 always (robust.md, 2026-12-25)
   seed: 0
 trainer:
   default_root_dir: runs/quickstart

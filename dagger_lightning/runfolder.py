@@ -3,6 +3,8 @@
 Layout of ``--trainer.default_root_dir``::
 
     checkpoints/best.ckpt   the best validation return     checkpoints/last.ckpt  the resume point
+    checkpoints/policy.json the run's policy: the checkpoints that drive as one (best.ckpt, or a
+                            snapshot of the last rounds' round{i}.ckpt: ``--dagger.snapshot_rounds``)
     data/                   the aggregate (data/store.py)   history.json           per-round metrics
     evaluation.json         ``evaluate --palette all``      media/  wandb/         videos, W&B run
     .lock                   held by the one process writing the folder
@@ -16,6 +18,7 @@ from __future__ import annotations
 
 import errno
 import fcntl
+import json
 import os
 import tempfile
 from pathlib import Path
@@ -26,6 +29,7 @@ CHECKPOINT_DIRNAME = "checkpoints"
 BEST_CHECKPOINT = "best.ckpt"
 LAST_CHECKPOINT = "last.ckpt"
 ROUND_CHECKPOINT = "round{}.ckpt"  # --dagger.keep_rounds: one per validated round, weights only
+POLICY_FILE = "policy.json"  # written after the last round: {"checkpoints": [names in its folder], ...}
 DATA_DIRNAME = "data"
 HISTORY_FILE = "history.json"
 HISTORY_VERSION = 1
@@ -81,6 +85,26 @@ def atomic_write_bytes(path: Path, write) -> None:
                 "run the command again (fit with --ckpt_path last): everything written before is kept."
             ) from error
         raise
+
+
+def policy_checkpoints(path: str | Path) -> list[Path]:
+    """The checkpoints a run's ``policy.json`` names, as paths beside it (``evaluate --ckpt_path`` reads them)."""
+    path = Path(path)
+    try:
+        names = json.loads(path.read_text())["checkpoints"]
+        if not (isinstance(names, list) and names and all(isinstance(n, str) and n for n in names)):
+            raise ValueError
+    except FileNotFoundError:
+        raise FileNotFoundError(
+            f"Policy file {str(path)!r} does not exist: fit writes it after a run's last round (a run fitted "
+            "before policy files existed has none; pass its best.ckpt)."
+        ) from None
+    except (ValueError, KeyError, TypeError):
+        raise ValueError(
+            f'{str(path)!r} is not a run\'s policy file: it must be JSON with a non-empty "checkpoints" list of '
+            "checkpoint names (what fit writes as checkpoints/policy.json)."
+        ) from None
+    return [path.parent / name for name in names]
 
 
 def remove_unfinished_writes(folder: Path, name: str = "*") -> None:

@@ -37,8 +37,9 @@ def test_collect_decode_is_checked():
 
 def test_keep_rounds_is_refused_under_forward_training():
     assert DAggerCallback(keep_rounds=True).keep_rounds
-    with pytest.raises(ValueError, match="drop --dagger.keep_rounds or use another --dagger.method"):
-        DAggerCallback(keep_rounds=True, method="forward-training", rounds=2)
+    for kept in ({"keep_rounds": True}, {"keep_rounds": True, "snapshot_rounds": 3}):
+        with pytest.raises(ValueError, match="set them to false and 0 .configs/quickstart.yaml sets them. or use"):
+            DAggerCallback(method="forward-training", rounds=2, **kept)
 
 
 @pytest.mark.parametrize(
@@ -214,6 +215,7 @@ def test_rounds_before_validate_from_are_recorded_but_not_validated(tmp_path, mo
     validated = []
     monkeypatch.setattr(callback, "_validate", lambda trainer, module, i: validated.append(i))
     monkeypatch.setattr(callback, "_write_history", lambda trainer, module: None)
+    monkeypatch.setattr(callback, "_choose_policy", lambda trainer, module: None)  # after the last round
     callback.labels = {0: {"labels": 100, "expert_steps": 100}, 1: {"labels": 50, "expert_steps": 20}}
     for i in range(3):
         callback.end_of_round(trainer, None, i)  # collected_rounds 0: no next round is collected here
@@ -263,3 +265,50 @@ def test_the_disk_warning_counts_every_rank_writing_into_the_store(tmp_path, mon
     monkeypatch.setattr(AggregateStore, "free_bytes", lambda self: need - 1)
     with pytest.warns(UserWarning, match=r"DAgger rounds 3-6 may write up to 2\.05 GB"):
         DAggerCallback(rounds=7, episodes_per_round=10)._warn_if_the_disk_runs_short(store, 3, 4, world_size=2)
+
+
+@pytest.mark.parametrize(
+    ("rule", "score", "policy"),
+    [
+        ("margin", 898.0, ["round4.ckpt", "round5.ckpt", "round6.ckpt"]),  # 2 below best.ckpt's 900: within
+        ("margin", 897.9, ["best.ckpt"]),
+        ("always", 500.0, ["round4.ckpt", "round5.ckpt", "round6.ckpt"]),
+    ],
+)
+def test_the_snapshot_of_the_last_rounds_is_the_policy_by_its_rule(tmp_path, monkeypatch, rule, score, policy):
+    import json
+    from types import SimpleNamespace
+
+    from dagger_lightning.dagger import callback as callback_module
+    from dagger_lightning.dagger import methods
+    from dagger_lightning.models import ensemble
+
+    callback = DAggerCallback(rounds=7, validate_from=3, keep_rounds=True, snapshot_rounds=3, snapshot_rule=rule,
+                              selection_margin=2)  # fmt: skip
+    callback.history = [{"round": float(i)} for i in range(3)]
+    callback.history += [{"round": float(i), "selection_score": s} for i, s in zip(range(3, 7), (880, 900, 870, 899))]
+    callback.selected_round = 4  # round 6 scored within the margin of it, but after: best.ckpt holds round 4
+    loaded = []
+    monkeypatch.setattr(methods, "load_learner", lambda path: loaded.append(path.name) or path.name)
+    monkeypatch.setattr(ensemble, "EnsemblePolicy", lambda members: tuple(members))
+    monkeypatch.setattr(callback, "_validation_rollouts", lambda trainer, module, snapshot, label: {"normal": [score]})
+    monkeypatch.setattr(callback_module, "summarise", lambda results: {"return_mean": results[0]})
+    trainer = SimpleNamespace(default_root_dir=str(tmp_path), is_global_zero=True, loggers=[])
+    (tmp_path / "checkpoints").mkdir()
+    callback._choose_policy(trainer, None)
+    assert loaded == ["round4.ckpt", "round5.ckpt", "round6.ckpt"]  # the last 3 validated rounds
+    written = json.loads((tmp_path / "checkpoints" / "policy.json").read_text())
+    assert written == callback.policy and written["checkpoints"] == policy
+    assert (
+        written["snapshot_score"] == score and written["best_score"] == 900 and written["snapshot_rounds"] == [4, 5, 6]
+    )
+
+
+def test_without_a_snapshot_the_policy_is_best_ckpt(tmp_path):
+    import json
+    from types import SimpleNamespace
+
+    callback = DAggerCallback(rounds=2)
+    (tmp_path / "checkpoints").mkdir()
+    callback._choose_policy(SimpleNamespace(default_root_dir=str(tmp_path), is_global_zero=True), None)
+    assert json.loads((tmp_path / "checkpoints" / "policy.json").read_text()) == {"checkpoints": ["best.ckpt"]}

@@ -40,8 +40,12 @@ def fit(tmp_path, *flags):
         (["--dagger.rounds", "2"], "--dagger.validate_from must be below --dagger.rounds (2), got 3"),
         (
             ["--dagger.method", "forward-training", "--dagger.keep_rounds", "true", "--dagger.collect_decode", "null"],
-            "forward training drives a network per segment (best.ckpt holds them all); drop --dagger.keep_rounds",
+            "forward training drives a network per segment (best.ckpt holds them all); set them to false and 0",
         ),
+        (["--dagger.snapshot_rounds", "1"], "--dagger.snapshot_rounds must be 0 (off) or at least 2, got 1"),
+        (["--dagger.keep_rounds", "false"], "set --dagger.keep_rounds true as well"),  # the quickstart's snapshot
+        (["--dagger.snapshot_rule", "best"], "Unknown --dagger.snapshot_rule 'best'; valid: margin, always"),
+        (["--dagger.average_rounds", "3"], "both make the run's policy of its last rounds"),
     ],
 )
 def test_bad_fit_input(tmp_path, flags, message):
@@ -62,6 +66,7 @@ def test_help_lists_the_dagger_section():
         "--dagger.hg_distance",
         "--dagger.ensemble_rate",
         "--dagger.smile_alpha",
+        "--dagger.snapshot_rounds",
         "forward-training",
     ):
         assert flag in done.stdout

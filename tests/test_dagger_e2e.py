@@ -12,6 +12,7 @@ import pytest
 import torch
 
 from dagger_lightning.data import AggregateStore
+from dagger_lightning.runfolder import policy_checkpoints
 
 TINY = [
     "--config", "configs/quickstart.yaml",
@@ -24,6 +25,7 @@ TINY = [
     "--dagger.beta", "exponential",
     "--dagger.beta_decay", "0.5",
     "--dagger.validate_from", "0",  # the quickstart validates from round 3; these runs have 2 rounds
+    "--dagger.snapshot_rounds", "0",  # the quickstart's snapshot costs a validation; the runs that test it set it
     "--data.val_every", "2",
     "--trainer.enable_progress_bar", "false",
 ]  # fmt: skip
@@ -44,7 +46,8 @@ def fit(root, *extra, wandb=False):
 @pytest.fixture(scope="module")
 def run(tmp_path_factory):
     root = tmp_path_factory.mktemp("dagger")
-    fit(root, "--dagger.keep_rounds", "true", wandb=True)
+    fit(root, "--dagger.keep_rounds", "true", "--dagger.snapshot_rounds", "3", "--dagger.snapshot_rule", "always",
+        wandb=True)  # fmt: skip
     return root
 
 
@@ -74,10 +77,11 @@ def test_wandb_offline_run_holds_the_round_keys(run):
     files = list((run / "wandb").glob("offline-run-*/run-*.wandb"))
     assert files, "no W&B offline run under the run folder"
     blob = files[0].read_bytes()
-    # The round metrics, and best.ckpt logged as a model artefact ("policy-<run id>").
+    # The round metrics, and best.ckpt logged as a model artefact ("policy-<run id>") with the run's policy.
     for key in ("dagger/round", "dagger/beta", "dagger/dataset_size", "dagger/return_mean",
                 "dagger/return_std", "dagger/learner_fraction", "dagger/expert_agreement", "train/loss",
-                "dagger/stalled_rate", "dagger/collect_wrong_way_fraction", "policy-", "best.ckpt"):  # fmt: skip
+                "dagger/stalled_rate", "dagger/collect_wrong_way_fraction", "policy-", "best.ckpt",
+                "dagger/snapshot_score", "policy.json", "round1.ckpt"):  # fmt: skip
         assert key.encode() in blob, key
 
 
@@ -116,6 +120,42 @@ def test_kept_rounds_hold_what_was_validated_and_drive_as_one_ensemble(run, tmp_
               "--trainer.default_root_dir", str(tmp_path / "resumed"), "--ckpt_path", str(rounds[1])]  # fmt: skip
     done = subprocess.run(resume, capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and "holds weights only (a --dagger.keep_rounds round)" in done.stderr
+
+
+def test_policy_file_names_the_snapshot_and_evaluate_drives_it(run, tmp_path):
+    # The quickstart's snapshot (its last 3 validated rounds; here rounds 0-1), here by the rule "always".
+    policy = json.loads((run / "checkpoints" / "policy.json").read_text())
+    history = json.loads((run / "history.json").read_text())
+    assert policy == history["policy"] and policy["checkpoints"] == ["round0.ckpt", "round1.ckpt"]
+    assert policy["snapshot_rounds"] == [0, 1] and policy["snapshot_rule"] == "always"
+    selected = int(history["rounds"][-1]["selected_round"])
+    assert policy["best_score"] == history["rounds"][selected]["selection_score"]
+    out, named = tmp_path / "eval.json", str(run / "checkpoints" / "policy.json")
+    cmd = [sys.executable, "-m", "dagger_lightning", "evaluate", "--ckpt_path", named, "--episodes", "1",
+           "--max_episode_steps", "60", "--output", str(out), "--no_progress"]  # fmt: skip
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0, done.stderr[-2000:]
+    result = json.loads(out.read_text())
+    assert result["checkpoints"] == [str(run / "checkpoints" / name) for name in policy["checkpoints"]]
+    assert result["members"] == 2
+    (tmp_path / "bad.json").write_text("{not json")
+    cmd[cmd.index("--ckpt_path") + 1] = str(tmp_path / "bad.json")
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and "is not a run's policy file" in done.stderr, done.stderr[-2000:]
+    for text in (json.dumps({"checkpoints": []}), json.dumps(["best.ckpt"]), json.dumps({"checkpoints": [3]})):
+        (tmp_path / "bad.json").write_text(text)
+        with pytest.raises(ValueError, match="is not a run's policy file"):
+            policy_checkpoints(tmp_path / "bad.json")
+    with pytest.raises(FileNotFoundError, match="fit writes it after a run's last round"):
+        policy_checkpoints(tmp_path / "missing.json")
+
+
+def test_the_snapshot_is_the_policy_only_within_the_margin(tmp_path):
+    fit(tmp_path, "--dagger.snapshot_rounds", "3", "--dagger.snapshot_rule", "margin", "--dagger.selection_margin", "0")
+    policy = json.loads((tmp_path / "checkpoints" / "policy.json").read_text())
+    kept = policy["snapshot_score"] >= policy["best_score"]
+    assert policy["checkpoints"] == (["round0.ckpt", "round1.ckpt"] if kept else ["best.ckpt"])
+    assert policy["snapshot_rule"] == "margin" and policy["selection_margin"] == 0.0
 
 
 def test_ensemble_fits_each_seed_once_and_drives_their_best_checkpoints_as_one(run, tmp_path):
@@ -218,7 +258,8 @@ def test_average_rounds_makes_the_last_rounds_mean_the_policy_across_a_kill_and_
     from dagger_lightning.models.ensemble import mean_state
 
     # keep_rounds too: it must not overwrite the last round's file with the average.
-    averaged = ["--dagger.average_rounds", "2", "--dagger.validate_from", "1", "--dagger.keep_rounds", "true"]
+    averaged = ["--dagger.average_rounds", "2", "--dagger.validate_from", "1", "--dagger.keep_rounds", "true",
+                "--dagger.snapshot_rounds", "0"]  # fmt: skip
     # Killed in round 1's training (round 0: 4 batches), after round 0's checkpoint was written; then resumed.
     _killed_fit(tmp_path, "train-batch:6", *averaged)
     assert (tmp_path / "checkpoints" / "round0.ckpt").is_file()
@@ -456,10 +497,10 @@ def test_forward_training_labels_one_segment_a_round_survives_sigkill_and_evalua
 
     # 3 rounds of 60 steps: segments of 20. Round 0 is the demonstration; round r labels steps
     # [20r, 20r + 20) and its episodes end there. Segment 0's network is frozen in round 1's state.
-    # The quickstart keeps its rounds, which forward training refuses (a network per segment).
+    # The quickstart keeps its rounds as a snapshot, which forward training refuses (a network per segment).
     forward = ["--dagger.method", "forward-training", "--dagger.rounds", "3", "--dagger.max_episode_steps", "60",
                "--dagger.test_episodes", "1", "--dagger.collect_decode", "null",
-               "--dagger.keep_rounds", "false"]  # fmt: skip
+               "--dagger.keep_rounds", "false", "--dagger.snapshot_rounds", "0"]  # fmt: skip
     fit(tmp_path / "reference", *forward)
     names = _killed_fit(tmp_path / "run", "episode-committed:5", *forward)
     assert names[-1] == "r002-k00-e0000" and len(names) == 5

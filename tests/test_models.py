@@ -455,8 +455,8 @@ def test_an_ensemble_acts_on_the_mean_of_its_members_log_probabilities():
     a, b = FeedForwardPolicy().eval(), FeedForwardPolicy().eval()  # two draws of the weights
     obs = _frames(16, seed=3).numpy()
     mean = [(x + y) / 2 for x, y in zip(a.log_probabilities(obs), b.log_probabilities(obs))]
-    both = EnsemblePolicy([a, b]).act(obs)
-    np.testing.assert_array_equal(both, a._actions(mean))
+    both = EnsemblePolicy([a, b]).act(obs)  # their trunks as one grouped stack: features within ~5e-7
+    np.testing.assert_allclose(both, a._actions(mean), atol=1e-5)
     assert not np.allclose(both, a.act(obs)) and not np.allclose(both, b.act(obs))
     np.testing.assert_allclose(EnsemblePolicy([a, a]).act(obs), a.act(obs), atol=1e-6)  # one member twice: itself
     with steering_read_as(a, "argmax"), steering_read_as(b, "argmax"):
@@ -464,6 +464,33 @@ def test_an_ensemble_acts_on_the_mean_of_its_members_log_probabilities():
         assert set(np.round(EnsemblePolicy([a, b]).act(obs)[:, 0], 6)) <= set(np.round(a.steering_values.numpy(), 6))
     with steering_read_as(a, "argmax"), pytest.raises(ValueError, match="read their steering differently"):
         EnsemblePolicy([a, b])  # a reads argmax inside the block, b its own expected
+
+
+def test_an_ensemble_of_feed_forward_members_runs_their_trunks_as_one_stack():
+    import pickle
+
+    from dagger_lightning.models import FeedForwardPolicy, RecurrentPolicy
+    from dagger_lightning.models.ensemble import EnsemblePolicy
+
+    torch.manual_seed(0)
+    members = [FeedForwardPolicy(normalize="frame").eval() for _ in range(3)]
+    obs = _frames(6, seed=5).numpy()
+    ensemble = EnsemblePolicy(members)
+    assert ensemble._groupable()
+    grouped = ensemble._grouped(obs)
+    for member, heads in zip(members, grouped, strict=True):
+        for own, stacked in zip(member.log_probabilities(obs), heads, strict=True):
+            assert stacked.shape == own.shape
+            torch.testing.assert_close(stacked, own, atol=1e-5, rtol=0)
+    copy = pickle.loads(pickle.dumps(ensemble))  # as an env worker gets it: the stack is rebuilt there
+    assert copy._stack is None
+    np.testing.assert_allclose(copy.act(obs), ensemble.act(obs), atol=1e-6)
+    # Members that read a frame differently, or have another trunk, each run their own forward pass.
+    assert not EnsemblePolicy([members[0], FeedForwardPolicy(normalize="fixed").eval()])._groupable()
+    mixed = EnsemblePolicy([members[0], RecurrentPolicy().eval()])
+    assert not mixed._groupable()
+    mean = [(x + y) / 2 for x, y in zip(*(m.log_probabilities(obs) for m in mixed.members))]
+    np.testing.assert_array_equal(mixed.act(obs), members[0]._actions(mean))
 
 
 def test_an_ensemble_of_pilotnets_averages_their_actions():

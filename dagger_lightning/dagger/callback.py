@@ -74,6 +74,7 @@ from dagger_lightning.runfolder import (
     HISTORY_VERSION,
     LAST_CHECKPOINT,
     MEDIA_DIRNAME,
+    POLICY_FILE,
     ROUND_CHECKPOINT,
     atomic_write_bytes,
     remove_unfinished_writes,
@@ -95,6 +96,8 @@ _REINIT_STREAM = 0x5EED
 _DECODED_METHODS = ("dagger", "hg-dagger", "ensemble-dagger")
 # Frames of the validation video shown in the attention figure.
 _ATTENTION_FRAMES = 4
+# How the snapshot of the last rounds (snapshot_rounds) and best.ckpt are chosen between.
+SNAPSHOT_RULES = ("margin", "always")
 
 
 def replaces_best(score: float, best: float, margin: float = 0.0) -> bool:
@@ -175,6 +178,16 @@ class DAggerCallback(L.Callback):
             (weights and hyperparameters, no resume state), so that ``evaluate --ckpt_path``
             can drive an ensemble of the run's rounds. Off by default; not with
             ``forward-training``, whose learner is one network per segment.
+        snapshot_rounds: K >= 2: after the last round, the last K validated rounds' kept
+            weights (``keep_rounds``; fewer where fewer rounds were validated) drive as one
+            policy (per action head the mean of their log-probabilities, as ``evaluate
+            --ckpt_path A B ...``) on the validation tracks, and ``snapshot_rule`` says whether
+            it or best.ckpt is the run's policy. Either way ``checkpoints/policy.json`` names the
+            policy's checkpoints (``evaluate --ckpt_path RUN/checkpoints/policy.json`` drives
+            it) and history.json's ``policy`` says why. 0 (the default): the policy is best.ckpt.
+        snapshot_rule: ``margin`` (the default): the snapshot is the policy if it scores at
+            least best.ckpt's validated score less ``selection_margin``; ``always``: it is the
+            policy whatever it scores (it is still validated, for the record).
         average_rounds: K >= 2: after the last round the learner becomes the mean of the
             weights (batch-norm statistics included) of the last K rounds' policies, each
             written to ``checkpoints/round{i}.ckpt`` as its round ends; that one network is
@@ -231,6 +244,8 @@ class DAggerCallback(L.Callback):
         validate_from: int = 0,
         test_episodes: int = 0,
         keep_rounds: bool = False,
+        snapshot_rounds: int = 0,
+        snapshot_rule: str = "margin",
         average_rounds: int = 0,
         perturb_rate: float = 0.0,
         perturb_steps: int = 10,
@@ -286,10 +301,11 @@ class DAggerCallback(L.Callback):
                     f"not {self.method.name} (it drives copies of earlier learners)."
                 )
         self.collect_decode = collect_decode
-        if keep_rounds and self.method.name == "forward-training":
+        if (keep_rounds or snapshot_rounds) and self.method.name == "forward-training":
             raise ValueError(
-                "--dagger.keep_rounds keeps one network per round, but forward training drives a network per "
-                "segment (best.ckpt holds them all); drop --dagger.keep_rounds or use another --dagger.method."
+                "--dagger.keep_rounds and --dagger.snapshot_rounds keep one network per round, but forward training "
+                "drives a network per segment (best.ckpt holds them all); set them to false and 0 (configs/"
+                "quickstart.yaml sets them) or use another --dagger.method."
             )
         if average_rounds != 0 and not 2 <= average_rounds <= rounds:
             raise ValueError(
@@ -302,6 +318,21 @@ class DAggerCallback(L.Callback):
                 "--dagger.reinit_each_round nor --dagger.method forward-training; drop one of them."
             )
         self.average_rounds = average_rounds
+        if snapshot_rounds != 0 and snapshot_rounds < 2:
+            raise ValueError(f"--dagger.snapshot_rounds must be 0 (off) or at least 2, got {snapshot_rounds}.")
+        if snapshot_rounds and not keep_rounds:
+            raise ValueError(
+                "--dagger.snapshot_rounds drives the kept rounds' weights (checkpoints/round{i}.ckpt) as one; "
+                "set --dagger.keep_rounds true as well."
+            )
+        if snapshot_rounds and average_rounds:
+            raise ValueError(
+                "--dagger.snapshot_rounds and --dagger.average_rounds both make the run's policy of its last "
+                "rounds (an ensemble, a mean of weights); set one of them to 0."
+            )
+        if snapshot_rule not in SNAPSHOT_RULES:
+            raise ValueError(f"Unknown --dagger.snapshot_rule {snapshot_rule!r}; valid: {', '.join(SNAPSHOT_RULES)}.")
+        self.snapshot_rounds, self.snapshot_rule = snapshot_rounds, snapshot_rule
         if perturb_rate:
             check_perturbation(perturb_rate, perturb_steps, perturb_scale)
         self.perturb_rate, self.perturb_steps, self.perturb_scale = float(perturb_rate), perturb_steps, perturb_scale
@@ -320,6 +351,7 @@ class DAggerCallback(L.Callback):
         self.shards: list[str] = []
         self.best_return = -math.inf
         self.selected_round: int | None = None  # the round best.ckpt holds
+        self.policy: dict[str, Any] | None = None  # after the last round: policy.json's content
         self.history: list[dict[str, float]] = []
         self.epochs: list[dict[str, float]] = []
         self.timings = {"rollout_s": 0.0, "validation_s": 0.0}
@@ -341,6 +373,7 @@ class DAggerCallback(L.Callback):
             "shards": list(self.shards),
             "best_return": self.best_return,
             "selected_round": self.selected_round,
+            "policy": self.policy,
             "history": list(self.history),
             "epochs": list(self.epochs),
             "timings": dict(self.timings),
@@ -359,6 +392,7 @@ class DAggerCallback(L.Callback):
         self.shards = list(state_dict["shards"])
         self.best_return = state_dict["best_return"]
         self.history = list(state_dict["history"])
+        self.policy = state_dict.get("policy")
         self.selected_round = state_dict.get("selected_round")
         if self.selected_round is None:  # a checkpoint from before selection_margin: the first best-scoring round
             scored = [r for r in self.history if r.get("selection_score", r.get("return_mean")) == self.best_return]
@@ -449,7 +483,8 @@ class DAggerCallback(L.Callback):
             self._log_best_checkpoint(trainer)
 
     def _log_best_checkpoint(self, trainer: L.Trainer) -> None:
-        """best.ckpt as a W&B model artefact, with the run's settings and its validation score."""
+        """best.ckpt as a W&B model artefact, with the run's settings, its validation score and the
+        run's policy (policy.json and, for a snapshot, its rounds' files)."""
         from lightning.pytorch.loggers import WandbLogger
 
         best = self.checkpoint_dir(trainer) / BEST_CHECKPOINT
@@ -472,9 +507,15 @@ class DAggerCallback(L.Callback):
                     "dagger": history["dagger"],
                     "best_score": score,
                     "selected_round": self.selected_round,
+                    "policy": self.policy,
                 },  # fmt: skip
             )
             artifact.add_file(str(best), name=BEST_CHECKPOINT)
+            # The run's policy, where it is a snapshot of rounds: their files and policy.json beside best.ckpt.
+            for name in [n for n in (self.policy or {}).get("checkpoints", []) if n != BEST_CHECKPOINT]:
+                artifact.add_file(str(self.checkpoint_dir(trainer) / name), name=name)
+            if self.policy is not None:
+                artifact.add_file(str(self.checkpoint_dir(trainer) / POLICY_FILE), name=POLICY_FILE)
             logger.experiment.log_artifact(artifact, aliases=["best"])
 
     def teardown(self, trainer: L.Trainer, pl_module: L.LightningModule, stage: str) -> None:
@@ -509,6 +550,8 @@ class DAggerCallback(L.Callback):
                 "selection_margin": self.selection_margin,
                 "validate_from": self.validate_from,
                 "average_rounds": self.average_rounds,
+                "snapshot_rounds": self.snapshot_rounds,
+                "snapshot_rule": self.snapshot_rule,
                 "ema_decay": self.ema_decay,
                 "lr_schedule": self.lr_schedule,
                 "collect_decode": (self.collect_decode or hparams.get("steering_decode"))
@@ -517,6 +560,7 @@ class DAggerCallback(L.Callback):
                 "devices": trainer.world_size,
             },
             "finished": len(self.history) >= self.rounds,
+            "policy": self.policy,
             "rounds": self.history,
             "epochs": self.epochs,
             "labels": [{"round": k, **v} for k, v in sorted(self.labels.items())],
@@ -647,6 +691,8 @@ class DAggerCallback(L.Callback):
                 self._validate(trainer, pl_module, i)
         else:
             self._append_history(self._round_record(trainer, i))
+        if i == self.rounds - 1:
+            self._choose_policy(trainer, pl_module)
         self._write_history(trainer, pl_module)  # before the rollouts, which a kill may cut short
         if i + 1 < self.rounds and self.collected_rounds == i + 1:
             self._next_round(trainer, pl_module, i + 1)
@@ -812,20 +858,8 @@ class DAggerCallback(L.Callback):
         The score is the mean of the per-palette mean returns, so a checkpoint that
         holds one palette and loses another does not win.
         """
-        start = time.perf_counter()
-        per_palette = {}
         learner = self.method.learner(pl_module)
-        for i, palette in enumerate(self.validation_palettes):
-            per_palette[palette] = rollout(
-                self._vector_env(pl_module),
-                validation_seeds(self.validation_episodes),
-                policy=learner,
-                beta=0.0,
-                palette=palette,
-                video_episodes=1 if self.log_video and i == 0 else 0,
-                progress=f"round {round_index} validation ({palette})" if trainer.is_global_zero else None,
-            )
-        self.timings["validation_s"] += time.perf_counter() - start
+        per_palette = self._validation_rollouts(trainer, pl_module, learner, f"round {round_index}", self.log_video)
         results = [r for palette_results in per_palette.values() for r in palette_results]
         stats = summarise(results)
         palette_means = {palette: summarise(r)["return_mean"] for palette, r in per_palette.items()}
@@ -870,6 +904,64 @@ class DAggerCallback(L.Callback):
             f"+- {stats['return_std']:.1f} (min {stats['return_min']:.1f}) over "
             f"{len(results)} episodes ({by_palette}){' - kept as best.ckpt' if improved else ''}."
         )
+
+    def _validation_rollouts(self, trainer: L.Trainer, pl_module: L.LightningModule, policy, label: str,
+                             video: bool = False) -> dict[str, list]:  # fmt: skip
+        """``policy`` on the validation seeds of every validation palette (a video of the first episode)."""
+        start = time.perf_counter()
+        per_palette = {}
+        for i, palette in enumerate(self.validation_palettes):
+            per_palette[palette] = rollout(
+                self._vector_env(pl_module),
+                validation_seeds(self.validation_episodes),
+                policy=policy,
+                beta=0.0,
+                palette=palette,
+                video_episodes=1 if video and i == 0 else 0,
+                progress=f"{label} validation ({palette})" if trainer.is_global_zero else None,
+            )
+        self.timings["validation_s"] += time.perf_counter() - start
+        return per_palette
+
+    def _choose_policy(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """After the last round: the run's policy, named in ``checkpoints/policy.json``.
+
+        best.ckpt, unless ``snapshot_rounds``: then the last validated rounds' kept weights
+        drive as one on the validation tracks, scored as a round is, and are the policy if
+        they score at least best.ckpt's validated score less ``selection_margin`` (or
+        whatever they score, under ``snapshot_rule: always``).
+        """
+        policy: dict[str, Any] = {"checkpoints": [BEST_CHECKPOINT]}
+        validated = [int(r["round"]) for r in self.history if "selection_score" in r]
+        members = validated[-self.snapshot_rounds :] if self.snapshot_rounds else []
+        if len(members) >= 2:
+            from dagger_lightning.dagger.methods import load_learner
+            from dagger_lightning.models.ensemble import EnsemblePolicy
+
+            names = [ROUND_CHECKPOINT.format(i) for i in members]
+            snapshot = EnsemblePolicy([load_learner(self.checkpoint_dir(trainer) / name) for name in names])
+            label = f"rounds {members[0]}-{members[-1]} as one"
+            per_palette = self._validation_rollouts(trainer, pl_module, snapshot, label)
+            score = float(np.mean([summarise(r)["return_mean"] for r in per_palette.values()]))
+            best = next(r["selection_score"] for r in self.history if r["round"] == self.selected_round)
+            kept = self.snapshot_rule == "always" or score >= best - self.selection_margin
+            policy = {
+                "checkpoints": names if kept else [BEST_CHECKPOINT],
+                "snapshot_rounds": members,
+                "snapshot_score": score,
+                "best_score": best,
+                "snapshot_rule": self.snapshot_rule,
+                "selection_margin": self.selection_margin,
+            }
+            self._log(trainer, {"dagger/snapshot_score": score, "dagger/snapshot_kept": float(kept)})
+            rank_zero_info(
+                f"DAgger: {label} scored {score:.1f} on the validation tracks against best.ckpt's {best:.1f} "
+                f"(round {self.selected_round}); the policy is {' + '.join(policy['checkpoints'])}."
+            )
+        self.policy = policy
+        if trainer.is_global_zero:
+            data = json.dumps(policy, indent=1).encode()
+            atomic_write_bytes(self.checkpoint_dir(trainer) / POLICY_FILE, lambda f: f.write(data))
 
     def _round_record(self, trainer: L.Trainer, round_index: int) -> dict[str, float]:
         """What every round's history record holds, validated or not."""

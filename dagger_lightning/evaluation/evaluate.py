@@ -33,6 +33,7 @@ from dagger_lightning.dagger.rollout import (
 from dagger_lightning.envs import MAX_EPISODE_STEPS, PALETTE_NAMES, TEST_PALETTES, check_palette
 from dagger_lightning.envs.palettes import AMBIGUOUS_GAP, LOW_CONTRAST
 from dagger_lightning.experts import ExpertConfig
+from dagger_lightning.runfolder import policy_checkpoints
 from dagger_lightning.seeds import TEST_BASE, check_test_seed
 from dagger_lightning.visuals import attention_figure, enlarge, frame_strip, write_video
 
@@ -112,7 +113,9 @@ def evaluate(
     if ckpt_path is not None:
         from dagger_lightning.dagger.methods import load_learner
 
-        paths = [ckpt_path] if isinstance(ckpt_path, (str, Path)) else list(ckpt_path)
+        given = [ckpt_path] if isinstance(ckpt_path, (str, Path)) else list(ckpt_path)
+        # A run's policy.json stands for the checkpoints it names (fit's choice of policy).
+        paths = [p for g in given for p in (policy_checkpoints(g) if str(g).endswith(".json") else [g])]
         names = [str(Path(p)) for p in paths]
         twice = [name for i, name in enumerate(names) if name in names[:i]]
         if twice:
@@ -354,7 +357,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="a checkpoint written by `fit` (best.ckpt, last.ckpt); several drive as one ensemble, "
         "on the mean of their log-probabilities (PilotNets: of their actions): training seeds' best.ckpt, "
-        "or a run's round*.ckpt from --dagger.keep_rounds",
+        "or a run's round*.ckpt from --dagger.keep_rounds; a run's checkpoints/policy.json stands for the "
+        "checkpoints it names (the run's policy: best.ckpt, or its --dagger.snapshot_rounds)",
     )
     parser.add_argument(
         "--palette",

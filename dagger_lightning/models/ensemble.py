@@ -12,11 +12,16 @@ epochs): one forward pass a frame instead of one per member.
 from __future__ import annotations
 
 from collections.abc import Sequence
+from contextlib import ExitStack
 
 import numpy as np
 import torch
 
-from dagger_lightning.models.base import reads_steering_classes
+from dagger_lightning.models.base import PolicyModule, evaluating, reads_steering_classes
+from dagger_lightning.models.components.trunks import ConvTrunk, grouped_trunks
+
+# What a member's input depends on: members that agree on these preprocess a frame alike.
+_INPUT_SETTINGS = ("input_size", "normalize", "channels_last")
 
 
 class EnsemblePolicy:
@@ -51,6 +56,27 @@ class EnsemblePolicy:
         self.members = members
         self.action_set = members[0].action_set
         self.classifies = kinds.pop()
+        self._stack = None  # grouped_trunks of the members' trunks, built on first use (``_groupable``)
+
+    def __getstate__(self) -> dict:
+        return {**self.__dict__, "_stack": None}  # env workers rebuild it from the members they get
+
+    def _groupable(self) -> bool:
+        """Whether the members are one-trunk ConvTrunk policies that read a frame alike, so that their
+        trunks can run as one grouped stack (``grouped_trunks``, as ``--model.ensemble_trunks`` does)."""
+        first = self.members[0]
+        return self.classifies and all(
+            isinstance(m, PolicyModule)
+            and type(m).features is PolicyModule.features
+            and type(m.trunk) is ConvTrunk
+            and not hasattr(m, "ensemble_trunks")
+            and not hasattr(m, "ensemble_heads")
+            and not m.test_draws
+            and not m.hparams.get("compile")
+            and m.device.type == "cpu"
+            and all(m.hparams.get(k) == first.hparams.get(k) for k in _INPUT_SETTINGS)
+            for m in self.members
+        )
 
     @property
     def training(self) -> bool:
@@ -73,9 +99,32 @@ class EnsemblePolicy:
         """Env-native frames uint8 ``[B, 96, 96, 3]`` -> CarRacing actions float32 ``[B, 3]``."""
         if not self.classifies:
             return np.mean([m.act(obs) for m in self.members], axis=0, dtype=np.float32)
-        per_member = [m.log_probabilities(obs) for m in self.members]
+        per_member = self._grouped(obs) if self._groupable() else [m.log_probabilities(obs) for m in self.members]
         mean = [torch.stack(heads).mean(dim=0) for heads in zip(*per_member)]
         return self.members[0]._actions(mean)
+
+    def _grouped(self, obs: np.ndarray) -> list[list[torch.Tensor]]:
+        """Per member, what its ``log_probabilities`` gives, with the trunks run as one grouped stack,
+        each frame alone (``frame_by_frame``). The features differ from the members' own by ~5e-7."""
+        first = self.members[0]
+        with ExitStack() as stack:
+            for m in self.members:
+                stack.enter_context(evaluating(m))
+            if self._stack is None:  # the members do not train while they drive
+                self._stack = grouped_trunks([m.trunk for m in self.members])
+            sizes = list(self.action_set.head_sizes)
+            per_frame = []
+            for frame in first.env_frames(obs).split(1):
+                parts = self._stack(first.preprocess(frame)).chunk(len(self.members), dim=1)
+                per_frame.append(
+                    [
+                        [head.log_softmax(dim=1) for head in torch.split(m.head(torch.flatten(f, 1)), sizes, dim=1)]
+                        for m, f in zip(self.members, parts, strict=True)
+                    ]
+                )
+        return [
+            [torch.cat(heads) for heads in zip(*(frame[i] for frame in per_frame))] for i in range(len(self.members))
+        ]
 
 
 def mean_state(states: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

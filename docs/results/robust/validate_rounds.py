@@ -90,6 +90,9 @@ def main() -> None:
         for m in args.margins:
             arm = f"{args.name}:rounds4-6" if result["mean_return"] >= picked - m else args.name
             driven = episodes(arm, seed)
+            if driven is None:  # its development tracks not driven yet
+                cells.append(f"{'E' if ':' in arm else 'best'} (not driven)")
+                continue
             under, laps = sum(e["return"] < 700 for e in driven), sum(e["lap_finished"] for e in driven)
             totals[m] = [totals[m][0] + under, totals[m][1] + laps, totals[m][2] + len(driven)]
             cells.append(f"{'E' if ':' in arm else 'best'} ({under}, {laps}/{len(driven)})")

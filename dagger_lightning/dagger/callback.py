@@ -494,8 +494,7 @@ class DAggerCallback(L.Callback):
         import wandb
 
         history = json.loads((Path(trainer.default_root_dir) / HISTORY_FILE).read_text())
-        kept = [r for r in history["rounds"] if r.get("round") == self.selected_round]
-        score = kept[0]["selection_score"] if kept else self.best_return  # the round best.ckpt holds
+        score = self._selected_score()
         for logger in loggers:
             artifact = wandb.Artifact(
                 f"policy-{logger.experiment.id}",
@@ -923,6 +922,11 @@ class DAggerCallback(L.Callback):
         self.timings["validation_s"] += time.perf_counter() - start
         return per_palette
 
+    def _selected_score(self) -> float:
+        """The validation score of the round best.ckpt holds (``best_return`` where no record says)."""
+        kept = [r for r in self.history if r.get("round") == self.selected_round and "selection_score" in r]
+        return kept[0]["selection_score"] if kept else self.best_return
+
     def _choose_policy(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         """After the last round: the run's policy, named in ``checkpoints/policy.json``.
 
@@ -943,7 +947,7 @@ class DAggerCallback(L.Callback):
             label = f"rounds {members[0]}-{members[-1]} as one"
             per_palette = self._validation_rollouts(trainer, pl_module, snapshot, label)
             score = float(np.mean([summarise(r)["return_mean"] for r in per_palette.values()]))
-            best = next(r["selection_score"] for r in self.history if r["round"] == self.selected_round)
+            best = self._selected_score()
             kept = self.snapshot_rule == "always" or score >= best - self.selection_margin
             policy = {
                 "checkpoints": names if kept else [BEST_CHECKPOINT],

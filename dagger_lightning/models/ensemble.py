@@ -17,7 +17,7 @@ from contextlib import ExitStack
 import numpy as np
 import torch
 
-from dagger_lightning.models.base import PolicyModule, evaluating, reads_steering_classes
+from dagger_lightning.models.base import PolicyModule, evaluating, frame_by_frame, reads_steering_classes
 from dagger_lightning.models.components.trunks import ConvTrunk, grouped_trunks
 
 # What a member's input depends on: members that agree on these preprocess a frame alike.
@@ -113,18 +113,15 @@ class EnsemblePolicy:
             if self._stack is None:  # the members do not train while they drive
                 self._stack = grouped_trunks([m.trunk for m in self.members])
             sizes = list(self.action_set.head_sizes)
-            per_frame = []
-            for frame in first.env_frames(obs).split(1):
-                parts = self._stack(first.preprocess(frame)).chunk(len(self.members), dim=1)
-                per_frame.append(
-                    [
-                        [head.log_softmax(dim=1) for head in torch.split(m.head(torch.flatten(f, 1)), sizes, dim=1)]
-                        for m, f in zip(self.members, parts, strict=True)
-                    ]
-                )
-        return [
-            [torch.cat(heads) for heads in zip(*(frame[i] for frame in per_frame))] for i in range(len(self.members))
-        ]
+
+            def per_member(frames: torch.Tensor) -> list[list[torch.Tensor]]:
+                parts = self._stack(first.preprocess(frames)).chunk(len(self.members), dim=1)
+                return [
+                    [head.log_softmax(dim=1) for head in torch.split(m.head(torch.flatten(f, 1)), sizes, dim=1)]
+                    for m, f in zip(self.members, parts, strict=True)
+                ]
+
+            return frame_by_frame(per_member, first.env_frames(obs))
 
 
 def mean_state(states: Sequence[dict[str, torch.Tensor]]) -> dict[str, torch.Tensor]:

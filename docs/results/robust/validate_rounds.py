@@ -18,16 +18,10 @@ import json
 import os
 from pathlib import Path
 
-from ablations import HERE
-from dev110 import episodes
+from dev110 import episodes, folder, seeds
 
 ROUNDS = (4, 5, 6)
 VALIDATION_TRACKS = 10
-
-
-def seed_range(text: str) -> list[int]:
-    low, _, high = text.partition("-")
-    return list(range(int(low), int(high or low) + 1))
 
 
 def drive(checkpoints: list[Path]) -> dict:
@@ -56,12 +50,12 @@ def drive(checkpoints: list[Path]) -> dict:
 
 
 def validated(name: str, seed: int, runs: Path, check: bool) -> dict:
-    out = HERE / name / f"seed{seed}" / "val10_rounds4-6_normal.json"
+    out = folder(name, seed) / "val10_rounds4-6_normal.json"
     if not out.is_file():
-        folder = runs / name / f"seed{seed}" / "checkpoints"
-        result = drive([folder / f"round{i}.ckpt" for i in ROUNDS])
+        kept = runs / name / f"seed{seed}" / "checkpoints"
+        result = drive([kept / f"round{i}.ckpt" for i in ROUNDS])
         if check:
-            result["best_ckpt"] = drive([folder / "best.ckpt"])
+            result["best_ckpt"] = drive([kept / "best.ckpt"])
         out.write_text(json.dumps(result, indent=1) + "\n")
     return json.loads(out.read_text())
 
@@ -69,7 +63,7 @@ def validated(name: str, seed: int, runs: Path, check: bool) -> dict:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("name", help="the run_recipe.sh variant whose runs kept their rounds")
-    parser.add_argument("--seeds", type=seed_range, required=True, help="a range, e.g. 31-35")
+    parser.add_argument("--seeds", type=seeds, required=True, help="a range, e.g. 31-35")
     parser.add_argument("--runs", type=Path, default=Path("runs/robust-recipes"), help="where the run folders are")
     parser.add_argument("--margins", type=float, nargs="+", default=[2.0, 10.0, 20.0])
     parser.add_argument("--check", action="store_true", help="also drive best.ckpt on the validation tracks")
@@ -80,7 +74,7 @@ def main() -> None:
     print("|---" * (4 + len(args.margins)) + "|")
     totals = {m: [0, 0, 0] for m in args.margins}
     for seed in args.seeds:
-        history = json.loads((HERE / args.name / f"seed{seed}" / "history.json").read_text())
+        history = json.loads((folder(args.name, seed) / "history.json").read_text())
         rounds = [r for r in history["rounds"] if "return_mean" in r]
         pick = int(rounds[-1]["selected_round"])
         picked = next(r["selection_score"] for r in rounds if r["round"] == pick)

@@ -77,6 +77,10 @@
 # 533 laps, rounds 4-6 always 903.7 +- 30.2 with 19 and 513, best.ckpt 914.9 +- 10.6 with 9 and 529 (seed 36's rounds 4-6
 # collapsed: V kept best.ckpt there, and on seed 38). Fits of 336-477 s; the snapshot's validation adds ~25 s. On the
 # 40 test seeds (after the decision): V 915.3 +- 4.6 with 1 of 200 under 700, the target on 4 seeds of 5.
+# As shipped, on fresh seeds 41-45 (2026-12-25 04:11-04:55 UTC, alone on the cores, measured, nothing chosen on it;
+# `bash docs/results/robust/quickstart_seeds.sh quickstart-shipped S`): 915.7 +- 4.9 with 2 of 200 under 700; over seeds
+# 36-45 915.5 +- 4.5 with 3 of 400 (best.ckpt alone 10, rounds 4-6 alone 12), the target on 7 seeds of 10; make run
+# (fit + test) 6.9-8.6 min, median 7.2.
 # Earlier forms on the same tracks: colour jitter instead of netrand 904.7 +- 18.6 (3 under 700;
 # docs/results/robust/jitter-only/); fixed normalisation, no augmentation, argmax throughout
 # 893.6 +- 22.6 (5 under 700), green 324 (docs/results/quickstart/, git show 53ed5ca:configs/quickstart.yaml).

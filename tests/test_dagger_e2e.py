@@ -466,6 +466,15 @@ def test_palette_mixture_with_augmentations_end_to_end(tmp_path):
     assert [r["selected_round"] for r in history["rounds"]] == [r["round"] for r in history["rounds"]]
 
 
+def test_an_action_set_of_two_gas_levels_fits_on_its_own_labels(tmp_path):
+    # The action set of the README's ceiling: its levels are a tuple in the run and a list in the manifest.
+    fit(tmp_path, "--model.steering_buckets", "21", "--model.gas", "[0.5, 1.0]")
+    assert json.loads((tmp_path / "history.json").read_text())["finished"] is True
+    labels = np.concatenate([m for _, m in AggregateStore(tmp_path / "data").open()])["label"]
+    assert labels[:, 0].max() <= 20 and labels[:, 1].max() <= 3  # 21 buckets; coast, gas 0.5, gas 1.0, brake
+    assert (labels[:, 1] == 2).any()  # the expert's full gas from a standstill is the gas 1.0 class
+
+
 def test_smile_survives_sigkill_and_counts_its_labels(tmp_path):
     # Round 2 mixes the expert with the learners collected in rounds 1 and 2; round 1's
     # snapshot lives in the callback's state, so a kill in round 2 must not lose it.

@@ -87,6 +87,15 @@ def test_other_action_set_is_refused(tmp_path):
         AggregateStore(tmp_path, action_set={"mode": "steering-only"}).shards()
 
 
+def test_an_action_set_with_several_gas_levels_reads_its_own_data(tmp_path):
+    # ActionSet keeps levels as a tuple; the manifest's JSON gives them back as a list.
+    action_set = {"mode": "factorised", "steering_buckets": 21, "gas": (0.5, 1.0), "brake": 0.4}
+    AggregateStore(tmp_path, action_set=action_set).append([_episode(1)], round_index=0)
+    assert len(AggregateStore(tmp_path, action_set=action_set).shards()) == 1
+    with pytest.raises(ValueError, match="was labelled with action set"):
+        AggregateStore(tmp_path, action_set={**action_set, "gas": (0.5, 0.9)}).shards()
+
+
 def test_an_episode_is_committed_once(tmp_path):
     store = AggregateStore(tmp_path)
     store.append([_episode(1)], round_index=0, episode_index=3)

@@ -198,7 +198,8 @@ class AggregateStore:
         if self.root.exists() and not self.root.is_dir():
             raise NotADirectoryError(f"Data folder {str(self.root)!r} is a file; pass a folder.")
         self.root.mkdir(parents=True, exist_ok=True)
-        self.action_set = action_set
+        # As its manifest holds it: JSON reads a tuple of gas or brake levels back as a list.
+        self.action_set = None if action_set is None else json.loads(json.dumps(action_set))
         self._verified: set[str] = set()
 
     def free_bytes(self) -> int:

@@ -100,6 +100,13 @@ _ATTENTION_FRAMES = 4
 SNAPSHOT_RULES = ("margin", "always")
 
 
+def _palette_scores(per_palette: dict[str, list]) -> tuple[dict[str, float], float]:
+    """Each validation palette's mean return, and their mean: the selection score, so that a
+    policy that holds one palette and loses another does not win."""
+    means = {palette: summarise(results)["return_mean"] for palette, results in per_palette.items()}
+    return means, float(np.mean(list(means.values())))
+
+
 def replaces_best(score: float, best: float, margin: float = 0.0) -> bool:
     """Whether a round scoring ``score`` becomes best.ckpt, the best score so far being
     ``best``: above it, or with a margin, no more than ``margin`` under it."""
@@ -861,8 +868,7 @@ class DAggerCallback(L.Callback):
         per_palette = self._validation_rollouts(trainer, pl_module, learner, f"round {round_index}", self.log_video)
         results = [r for palette_results in per_palette.values() for r in palette_results]
         stats = summarise(results)
-        palette_means = {palette: summarise(r)["return_mean"] for palette, r in per_palette.items()}
-        score = float(np.mean(list(palette_means.values())))
+        palette_means, score = _palette_scores(per_palette)
         averaged = self._averaged(round_index)  # the run's policy: best.ckpt whatever it scores
         improved = averaged or replaces_best(score, self.best_return, self.selection_margin)
         if improved:
@@ -945,8 +951,7 @@ class DAggerCallback(L.Callback):
             names = [ROUND_CHECKPOINT.format(i) for i in members]
             snapshot = EnsemblePolicy([load_learner(self.checkpoint_dir(trainer) / name) for name in names])
             label = f"rounds {members[0]}-{members[-1]} as one"
-            per_palette = self._validation_rollouts(trainer, pl_module, snapshot, label)
-            score = float(np.mean([summarise(r)["return_mean"] for r in per_palette.values()]))
+            _, score = _palette_scores(self._validation_rollouts(trainer, pl_module, snapshot, label))
             best = self._selected_score()
             kept = self.snapshot_rule == "always" or score >= best - self.selection_margin
             policy = {

@@ -18,16 +18,9 @@ evaluate() {  # output, then the checkpoints
   "$PY" -m dagger_lightning evaluate --ckpt_path "$@" --palette normal --episodes 40 --seed 1000 --no_progress \
     --output "$file"
 }
-mkdir -p "$out"
-if ! grep -q '"finished": true' "$run/history.json" 2>/dev/null; then
-  resume=()
-  [ -f "$run/checkpoints/last.ckpt" ] && resume=(--ckpt_path last)
-  start=$(date +%s)
-  "$PY" -m dagger_lightning fit --config configs/quickstart.yaml --dagger.seed "$s" \
-    --trainer.default_root_dir "$run" "${resume[@]}"
-  echo "fit (seed $s): $(( $(date +%s) - start )) s" >> "$out/wall_time.txt"
-fi
-cp "$run/history.json" "$run/checkpoints/policy.json" "$out/"
+# The fit, resumable and timed into wall_time.txt, as run_recipe.sh fits (none of its evaluations).
+CONFIG=configs/quickstart.yaml DEV=0 LAST=0 PALETTES="" TEST=0 bash "$(dirname "$0")/run_recipe.sh" "$name" "$s"
+cp "$run/checkpoints/policy.json" "$out/"
 if [ ! -f "$out/eval_policy_normal.json" ]; then
   start=$(date +%s)
   evaluate "$out/eval_policy_normal.json" "$run/checkpoints/policy.json"
